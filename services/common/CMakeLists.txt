@@ -1,0 +1,12 @@
+# Code every C++ service shares: config (TOML + command line), the LCM bus, heartbeats, logging,
+# zlib helpers, the service loop.
+add_library(tiltmap_common STATIC
+  config.cc
+  heartbeat.cc
+  log.cc
+  service.cc
+  zlib_codec.cc)
+target_include_directories(tiltmap_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(tiltmap_common PUBLIC tiltmap_lcm PkgConfig::TOMLPP ZLIB::ZLIB)
+
+tiltmap_add_test(common_test config_test.cc zlib_codec_test.cc LIBS tiltmap_common)

@@ -1,0 +1,50 @@
+#include "tiltmap/service.h"
+
+#include <atomic>
+#include <csignal>
+#include <stdexcept>
+
+namespace tiltmap {
+namespace {
+std::atomic<bool> g_stop{false};
+void on_signal(int) { g_stop = true; }
+}  // namespace
+
+Service::Service(const std::string& default_name, const Config& config)
+    : name_(config.get_string("name", default_name)), config_(config) {
+  set_log_name(name_);
+  std::string url = lcm_url(config);
+  lcm_ = std::make_unique<lcm::LCM>(url);
+  if (!lcm_->good()) throw std::runtime_error("cannot open the LCM bus at " + url);
+  heartbeat_ = std::make_unique<Heartbeat>(*lcm_, name_, config.get_string("heartbeat_channel", "HEARTBEAT"));
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  log_info("started on " + url);
+}
+
+void Service::reject(const std::string& counter, const std::string& why) {
+  heartbeat_->count(counter);
+  log_once(counter, why);
+}
+
+bool Service::stop_requested() { return g_stop; }
+
+int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
+  heartbeat_->maybe_publish(wall_utime(), true);
+  while (!g_stop) {
+    int r = lcm_->handleTimeout(tick_ms);
+    if (r < 0) {
+      log_error("LCM receive failed; stopping");
+      return 2;
+    }
+    int64_t now = wall_utime();
+    if (on_tick) on_tick(now);
+    heartbeat_->maybe_publish(now);
+  }
+  heartbeat_->set_state("stopping");
+  heartbeat_->maybe_publish(wall_utime(), true);
+  log_info("stopping on signal");
+  return 0;
+}
+
+}  // namespace tiltmap

@@ -1,0 +1,1 @@
+"""tiltmap: 3D MLS maps from a 2D laser on a pan-tilt unit (shared Python code)."""
