@@ -5,6 +5,7 @@ add_library(tiltmap_common STATIC
   heartbeat.cc
   log.cc
   service.cc
+  snapshot.cc
   zlib_codec.cc)
 target_include_directories(tiltmap_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(tiltmap_common PUBLIC tiltmap_lcm PkgConfig::TOMLPP ZLIB::ZLIB)

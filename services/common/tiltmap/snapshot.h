@@ -1,0 +1,28 @@
+// MLS snapshots on the wire: mls_snapshot_t.payload = zlib(mls_block_list_t), DESIGN §2, §5.
+// One encoder and one validating decoder for the map server and every consumer.
+#pragma once
+#include <stdexcept>
+#include <string>
+
+#include <tiltmap_lcm/mls_block_list_t.hpp>
+#include <tiltmap_lcm/mls_snapshot_t.hpp>
+
+namespace tiltmap {
+
+struct SnapshotError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// Largest body a receiver will inflate (a hostile message cannot make it allocate more).
+constexpr size_t kMaxSnapshotBodyBytes = 512u << 20;
+
+// Fills the envelope's payload, encoding, sizes and nblocks from `body` (the other envelope fields
+// are the caller's).
+void encode_snapshot(const tiltmap_lcm::mls_block_list_t& body, tiltmap_lcm::mls_snapshot_t& out,
+                     bool compress = true);
+
+// Inflates and decodes the body and checks that it does not lie: array sizes agree, counts are
+// non-negative, the cell size is positive and finite.  Throws SnapshotError with the reason.
+tiltmap_lcm::mls_block_list_t decode_snapshot(const tiltmap_lcm::mls_snapshot_t& snapshot);
+
+}  // namespace tiltmap
