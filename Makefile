@@ -15,9 +15,9 @@ APT_PACKAGES := cmake ninja-build g++ make pkg-config python3 python3-venv pytho
 
 LCM_TYPES := $(wildcard lcmtypes/*.lcm)
 
-.PHONY: setup apt venv lcmgen build demo test test-fast bench spy soak reliability-report clean
+.PHONY: setup apt venv lcmgen build viewer demo test test-fast bench spy soak reliability-report clean
 
-setup: apt venv lcmgen build
+setup: apt venv lcmgen build viewer
 
 # --- system packages: only touches apt when something is missing ---------------------------------
 apt:
@@ -57,6 +57,13 @@ build: $(STAMP)/venv
 	@[ -f $(BUILD)/cmake/build.ninja ] || cmake -S . -B $(BUILD)/cmake -G Ninja -DCMAKE_BUILD_TYPE=Release \
 	  -DLCM_PREFIX=$$($(PY) -m tiltmap.paths lcm_prefix) >/dev/null
 	flock $(BUILD)/.build.lock cmake --build $(BUILD)/cmake -j $(JOBS)
+
+# --- the viewer's JavaScript libraries (three.js from the npm registry, pinned by its lock file) ---
+viewer:
+	@if [ -x tools/viewer/setup.sh ]; then \
+	  command -v npm >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm); \
+	  tools/viewer/setup.sh; \
+	fi
 
 # --- the two README commands ----------------------------------------------------------------------
 demo: setup
