@@ -1,0 +1,53 @@
+// Position of one PTU axis during one commanded move (DESIGN §4, corrected eq. 6.8 and 6.10).
+//
+// The stepper starts and stops without a ramp up to its base speed vb, and changes speed at the
+// acceleration a above it.  From rest that gives the three cases of DESIGN §4: constant speed
+// (v <= vb), triangle (the move is too short to reach v) and trapezoid.  A move that replaces one
+// in its middle starts at the speed the axis already had along the new direction (start_speed,
+// negative: going the other way), so the same model also covers on-the-fly changes:
+//   1. going the wrong way faster than vb: brake at a down to vb, then reverse (a step within vb);
+//   2. any speed within vb jumps to min(v, vb);
+//   3. above vb: accelerate or brake at a to v, cruise, brake at a to vb and stop at the target;
+//      too short to reach v: a triangle from the current speed; too short even to brake to vb:
+//      brake at a until the target and stop there (the unit would overshoot and come back; that
+//      case is an approximation).
+// Before the move the axis is at `from`, after it at `to`.
+#pragma once
+#include <array>
+
+namespace tiltmap::sync {
+
+struct MoveParams {
+  double from = 0, to = 0;      // rad (or any unit, consistently)
+  double speed = 0;             // programmed speed v > 0
+  double base_speed = 0;        // vb >= 0
+  double accel = 0;             // a > 0 (<= 0: instantaneous speed changes)
+  double start_speed = 0;       // along the new direction; negative: moving away from `to`
+};
+
+class TiltProfile {
+ public:
+  TiltProfile() = default;
+  explicit TiltProfile(const MoveParams& p);
+
+  // Position at tau seconds after the move's start t0.
+  double position(double tau) const;
+  // Signed speed (along from->to positive when to > from) at tau.
+  double velocity(double tau) const;
+  double duration() const { return duration_; }
+  const MoveParams& params() const { return p_; }
+
+ private:
+  // A piece of constant acceleration, in distance along the move's direction.
+  struct Segment {
+    double t = 0, d = 0, w = 0, acc = 0;
+  };
+  MoveParams p_;
+  double dir_ = 1;              // s = sign(to - from)
+  double duration_ = 0;
+  std::array<Segment, 6> seg_{};
+  int nseg_ = 0;
+  void add(double& t, double& d, double& w, double acc, double dt);
+};
+
+}  // namespace tiltmap::sync
