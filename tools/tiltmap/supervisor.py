@@ -1,0 +1,714 @@
+"""The supervisor: starts a service set (tools/services.toml) in dependency order, waits for each to
+be ready (its first heartbeat), restarts crashed ones with bounded exponential backoff, gives up
+loudly after too many failures, stops everything in reverse order and leaves no process behind.
+
+    sup = Supervisor("tools/services.toml", overrides=["planes.command=python3 my_planes.py"],
+                     vars={"scene": "corridor.json"}, log_dir="out/run/logs", lcm_url=bus_url)
+    sup.start()          # raises SupervisorError when a required service cannot be made ready
+    sup.status()         # [{"name", "state", "pid", "restarts", ...}, ...]
+    sup.stop()           # reverse order, SIGTERM then SIGKILL, then every leftover descendant
+
+How no process survives: every service is the leader of its own session and process group (a
+stop signals the whole group); every process started carries TILTMAP_SUPERVISOR_ID=<unique id> in
+its environment, so a grandchild that left the group (setsid, a daemon) is still found in /proc;
+and the supervisor is a child subreaper (PR_SET_CHILD_SUBREAPER), so such orphans become its
+children, are reaped when they exit, and are killed when the set stops.
+
+Threads: one monitor thread reaps children (waitpid on known pids only, never -1, so other code
+in the same process keeps its own children), reads heartbeats, runs restarts and publishes the
+supervisor's own heartbeat; start()/stop()/status() may be called from any thread.
+"""
+from __future__ import annotations
+
+import collections
+import ctypes
+import errno
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import lcm
+
+from tiltmap_lcm import error_t, heartbeat_t
+
+from . import paths
+from .config import ConfigError
+from .config import lcm_url as default_lcm_url
+from .supervisor_config import ServiceSet, ServiceSpec, load_service_set
+
+DEFAULT_CONFIG = paths.REPO / "tools" / "services.toml"
+MARKER_ENV = "TILTMAP_SUPERVISOR_ID"
+
+# Service states, and their codes in the supervisor's heartbeat counters ("<service>.state").
+STATES = ("pending", "starting", "ready", "backoff", "failed", "exited", "stopping", "stopped", "disabled")
+STATE_CODE = {s: i for i, s in enumerate(STATES)}
+
+PR_SET_CHILD_SUBREAPER = 36
+
+
+class SupervisorError(RuntimeError):
+    pass
+
+
+def set_child_subreaper() -> bool:
+    """Orphaned descendants become our children instead of init's (Linux >= 3.4)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def describe_status(status: int) -> str:
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        try:
+            name = signal.Signals(sig).name
+        except ValueError:
+            name = str(sig)
+        return f"killed by {name}"
+    if os.WIFEXITED(status):
+        return f"exit code {os.WEXITSTATUS(status)}"
+    return f"status {status}"
+
+
+def exit_code_of(status: int) -> int:
+    if os.WIFSIGNALED(status):
+        return -os.WTERMSIG(status)
+    return os.WEXITSTATUS(status) if os.WIFEXITED(status) else -1
+
+
+@dataclass
+class ServiceRun:
+    """The live state of one service."""
+    spec: ServiceSpec
+    log_path: Path
+    state: str = "pending"
+    proc: subprocess.Popen | None = None
+    pid: int | None = None
+    starts: int = 0
+    restarts: int = 0
+    consecutive_failures: int = 0
+    failures: collections.deque = field(default_factory=collections.deque)  # monotonic times
+    started_at: float = 0.0
+    ready_at: float | None = None
+    next_start_at: float = 0.0
+    last_exit: str = ""
+    last_exit_code: int | None = None
+    give_up_reason: str = ""
+    stop_signal: int = signal.SIGTERM
+
+
+# --- /proc helpers -----------------------------------------------------------------------------
+
+def _proc_stat(pid: int) -> tuple[str, int, int] | None:
+    """(state, ppid, pgid) of a process, None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    rest = text[text.rfind(")") + 2:].split()
+    return rest[0], int(rest[1]), int(rest[2])
+
+
+def _all_pids() -> list[int]:
+    return [int(d) for d in os.listdir("/proc") if d.isdigit()]
+
+
+def _has_marker(pid: int, marker: bytes) -> bool:
+    try:
+        return marker in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    except OSError:
+        return False
+
+
+def descendants(root: int) -> set[int]:
+    """Every live process below `root` in the parent tree."""
+    children: dict[int, list[int]] = collections.defaultdict(list)
+    for pid in _all_pids():
+        st = _proc_stat(pid)
+        if st:
+            children[st[1]].append(pid)
+    out: set[int] = set()
+    stack = [root]
+    while stack:
+        for c in children.get(stack.pop(), []):
+            if c not in out:
+                out.add(c)
+                stack.append(c)
+    return out
+
+
+class Supervisor:
+    def __init__(self, config_path: str | Path | None = None, overrides: list[str] = (),
+                 vars: dict[str, str] | None = None, log_dir: str | Path | None = None,
+                 lcm_url: str | None = None, only: list[str] | None = None,
+                 run_dir: str | Path | None = None, echo: bool = True):
+        self.config_path = Path(config_path or DEFAULT_CONFIG)
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        user_vars = dict(vars or {})
+        if run_dir is None:
+            run_dir = user_vars.get("run_dir") or (Path(log_dir).parent if log_dir else
+                                                   paths.REPO / "out" / f"supervise-{stamp}")
+        self.run_dir = Path(run_dir).resolve()
+        self.log_dir = Path(log_dir or self.run_dir / "logs").resolve()
+        builtins = {"repo": str(paths.REPO), "run_dir": str(self.run_dir), "shared": str(paths.SHARED)}
+        self.set: ServiceSet = load_service_set(self.config_path, list(overrides), user_vars, builtins, only)
+        self.run_dir = Path(self.set.vars.get("run_dir", self.run_dir))
+        self.lcm_url = lcm_url or default_lcm_url()
+        self.name = str(self.set.supervisor["name"])
+        self.hb_channel = str(self.set.supervisor["heartbeat_channel"])
+        self.errors_channel = str(self.set.supervisor["errors_channel"])
+        self.echo = echo
+        self.marker = f"{self.name}-{os.getpid()}-{uuid.uuid4().hex[:12]}"
+        self._marker_bytes = f"{MARKER_ENV}={self.marker}".encode()
+        self.runs: list[ServiceRun] = [ServiceRun(s, self.log_dir / f"{s.name}.log") for s in self.set.services]
+        self._by_name = {r.spec.name: r for r in self.runs}
+        self.heard: dict[str, tuple[heartbeat_t, float]] = {}  # last heartbeat per name, monotonic arrival
+        self._cond = threading.Condition(threading.RLock())
+        self._stopping = False
+        self._quit = False
+        self._thread: threading.Thread | None = None
+        self._lc: lcm.LCM | None = None
+        self._adopted: set[int] = set()  # orphaned descendants re-parented to us
+        self._hb_seq = 0
+        self._hb_last = 0.0
+        self._scan_last = 0.0
+        self._log_file = None
+        self.subreaper = False
+        self.state = "starting"
+
+    # --- public API ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Starts every enabled service in dependency order, waiting for each to be ready.
+        Raises SupervisorError (services already started keep running: call stop())."""
+        self._open()
+        for run in self.runs:
+            spec = run.spec
+            if not spec.enabled:
+                with self._cond:
+                    run.state = "disabled"
+                self._say(f"{spec.name}: disabled, not started")
+                continue
+            with self._cond:
+                if self._stopping:
+                    raise SupervisorError("stopped while starting")
+                self._spawn(run)
+            ok, why = self._wait_service_ready(run, spec.ready_timeout_s)
+            if ok:
+                self._say(f"{spec.name}: ready (pid {run.pid}) after "
+                          f"{run.ready_at - run.started_at:.2f} s")
+                continue
+            message = f"{spec.name} is not ready: {why}; its log: {run.log_path}"
+            if spec.required:
+                self._say(message, level="error")
+                self.state = "degraded"
+                raise SupervisorError(message)
+            self._say(message + " (not required: going on without it)", level="warning")
+        with self._cond:
+            self.state = "ready" if not self._failed_required() else "degraded"
+        self._publish_heartbeat(force=True)
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """True when every enabled required service is ready (within timeout); raises
+        SupervisorError when one of them has been given up."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while True:
+                failed = self._failed_required()
+                if failed:
+                    raise SupervisorError("; ".join(r.give_up_reason or f"{r.spec.name}: {r.state}" for r in failed))
+                want = [r for r in self.runs if r.spec.enabled and r.spec.required]
+                if all(r.state == "ready" for r in want):
+                    return True
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(0.1 if left is None else min(left, 0.1))
+
+    def status(self) -> list[dict[str, Any]]:
+        now = time.monotonic()
+        rows = []
+        with self._cond:
+            for r in self.runs:
+                hb = self.heard.get(r.spec.ready_name)
+                rows.append({
+                    "name": r.spec.name, "state": r.state, "pid": r.pid, "restarts": r.restarts,
+                    "starts": r.starts, "required": r.spec.required, "last_exit": r.last_exit,
+                    "last_exit_code": r.last_exit_code, "give_up_reason": r.give_up_reason,
+                    "heartbeat_age_s": (now - hb[1]) if hb else None,
+                    "heartbeat_state": hb[0].state if hb else None,
+                    "counters": dict(zip(hb[0].counter_names, hb[0].counter_values)) if hb else {},
+                    "log": str(r.log_path), "argv": list(r.spec.argv),
+                })
+        return rows
+
+    def failed(self) -> list[str]:
+        with self._cond:
+            return [r.spec.name for r in self.runs if r.state == "failed"]
+
+    def failed_required(self) -> list[str]:
+        with self._cond:
+            return [r.spec.name for r in self._failed_required()]
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        """Stops every service in reverse start order: `sig` to its process group, SIGKILL after
+        its stop_timeout_s; then kills whatever descendant is left.  Idempotent."""
+        with self._cond:
+            if self._quit:
+                return
+            self._stopping = True
+            self.state = "stopping"
+        self._publish_heartbeat(force=True)
+        for run in reversed(self.runs):
+            self._stop_one(run, sig)
+        self._kill_leftovers()
+        with self._cond:
+            self._quit = True
+            self._cond.notify_all()
+        if self._thread:
+            self._thread.join(timeout=5)
+        self.state = "stopped"
+        self._publish_heartbeat(force=True)
+        self._say("all services stopped")
+        if self._log_file:
+            self._log_file.close()
+            self._log_file = None
+
+    def __enter__(self) -> "Supervisor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # --- starting ------------------------------------------------------------------------------
+    def _open(self) -> None:
+        if self._thread:
+            return
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._log_file = open(self.log_dir / "supervisor.log", "a", buffering=1)
+        self.subreaper = set_child_subreaper()
+        if not self.subreaper:
+            self._say("PR_SET_CHILD_SUBREAPER unavailable: orphans are found through the marker only",
+                      level="warning")
+        self._lc = lcm.LCM(self.lcm_url)
+        self._lc.subscribe(self.hb_channel, self._on_heartbeat)
+        self._say(f"{self.config_path}: {len(self.runs)} services "
+                  f"({', '.join(r.spec.name for r in self.runs)}), bus {self.lcm_url}, logs {self.log_dir}")
+        self._thread = threading.Thread(target=self._monitor, name="supervisor", daemon=True)
+        self._thread.start()
+
+    def _child_env(self, spec: ServiceSpec) -> dict[str, str]:
+        env = dict(os.environ)
+        env["LCM_DEFAULT_URL"] = self.lcm_url
+        env["PYTHONUNBUFFERED"] = "1"
+        env[MARKER_ENV] = self.marker
+        env["TILTMAP_SERVICE_NAME"] = spec.name
+        env.update(spec.env)
+        return env
+
+    def _spawn(self, run: ServiceRun) -> None:
+        """Starts one instance (lock held)."""
+        spec = run.spec
+        now = time.monotonic()
+        run.starts += 1
+        if run.starts > 1:
+            run.restarts += 1
+        run.started_at = now
+        run.ready_at = None
+        stamp = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+        with open(run.log_path, "ab") as log:
+            log.write(f"--- supervisor: start #{run.starts} at {stamp}: {' '.join(spec.argv)}\n".encode())
+            log.flush()
+            try:
+                run.proc = subprocess.Popen(spec.argv, stdin=subprocess.DEVNULL, stdout=log,
+                                            stderr=subprocess.STDOUT, env=self._child_env(spec),
+                                            cwd=spec.cwd, start_new_session=True, close_fds=True)
+            except OSError as e:
+                log.write(f"--- supervisor: cannot start {spec.name}: {e}\n".encode())
+                run.proc = None
+                run.pid = None
+                run.state = "starting"
+                self._after_exit(run, f"cannot start: {e.strerror or e}", 127, now)
+                return
+        run.pid = run.proc.pid
+        run.state = "starting"
+        if run.starts > 1:
+            self._say(f"{spec.name}: restarted (restart {run.restarts}, pid {run.pid})")
+        self._cond.notify_all()
+
+    def _wait_service_ready(self, run: ServiceRun, timeout: float) -> tuple[bool, str]:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if run.state == "ready":
+                    return True, ""
+                if run.state == "failed":
+                    return False, run.give_up_reason
+                if run.state == "exited":
+                    return False, f"it ended ({run.last_exit}) and its restart policy is {run.spec.restart!r}"
+                if self._stopping:
+                    return False, "the supervisor is stopping"
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    what = (f"no heartbeat named {run.spec.ready_name!r} on {self.hb_channel}"
+                            if run.spec.ready == "heartbeat" else "it did not stay up")
+                    extra = f", {run.restarts} restarts, last {run.last_exit}" if run.restarts else ""
+                    return False, f"{what} within {timeout:g} s (state {run.state}{extra})"
+                self._cond.wait(min(left, 0.1))
+
+    # --- the monitor thread --------------------------------------------------------------------
+    def _monitor(self) -> None:
+        fd = self._lc.fileno()
+        while True:
+            with self._cond:
+                if self._quit:
+                    break
+            try:
+                r, _, _ = select.select([fd], [], [], 0.05)
+                if r:
+                    self._lc.handle()
+                with self._cond:
+                    self._tick()
+                self._publish_heartbeat()
+            except Exception as e:  # the monitor must survive anything a service does
+                self._say(f"monitor: {type(e).__name__}: {e}", level="error")
+                time.sleep(0.05)
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        for run in self.runs:
+            if run.pid is not None:
+                try:
+                    pid, status = os.waitpid(run.pid, os.WNOHANG)
+                except ChildProcessError:
+                    pid, status = run.pid, 0
+                if pid == run.pid:
+                    self._on_exit(run, status, now)
+            if (run.state == "starting" and run.spec.ready == "started" and run.pid is not None
+                    and now - run.started_at >= run.spec.ready_delay_s):
+                self._mark_ready(run, now)
+            if run.state == "backoff" and now >= run.next_start_at and not self._stopping:
+                self._spawn(run)
+        if now - self._scan_last >= 0.5:
+            self._scan_last = now
+            self._adopt_and_reap_orphans()
+        self._cond.notify_all()
+
+    def _on_exit(self, run: ServiceRun, status: int, now: float) -> None:
+        if run.proc is not None:
+            run.proc.returncode = exit_code_of(status)  # reaped here; Popen must not wait again
+        pgid = run.pid
+        run.pid = None
+        run.proc = None
+        try:
+            os.killpg(pgid, signal.SIGKILL)  # whatever it left in its group dies with it
+        except (ProcessLookupError, PermissionError, TypeError):
+            pass
+        self._after_exit(run, describe_status(status), exit_code_of(status), now)
+
+    def _after_exit(self, run: ServiceRun, what: str, code: int, now: float) -> None:
+        spec = run.spec
+        run.last_exit = what
+        run.last_exit_code = code
+        with open(run.log_path, "ab") as log:
+            log.write(f"--- supervisor: {spec.name} ended: {what}\n".encode())
+        if self._stopping or run.state == "stopping":
+            run.state = "stopped"
+            return
+        if spec.restart == "never" or (spec.restart == "on-failure" and code == 0):
+            run.state = "exited"
+            self._say(f"{spec.name}: ended ({what}); restart = {spec.restart!r}, not restarted",
+                      level="warning" if code != 0 else "info")
+            return
+        if now - run.started_at >= spec.backoff_reset_s:
+            run.consecutive_failures = 0
+        run.consecutive_failures += 1
+        run.failures.append(now)
+        while run.failures and now - run.failures[0] > spec.restart_window_s:
+            run.failures.popleft()
+        if len(run.failures) > spec.max_restarts:
+            run.state = "failed"
+            run.give_up_reason = (
+                f"gave up on {spec.name}: {len(run.failures)} failures within {spec.restart_window_s:g} s "
+                f"(max_restarts = {spec.max_restarts}), last: {what}; see {run.log_path}")
+            self._say("GIVING UP: " + run.give_up_reason, level="error")
+            self._publish_error(run.give_up_reason)
+            return
+        delay = spec.backoff_s(run.consecutive_failures)
+        run.state = "backoff"
+        run.next_start_at = now + delay
+        self._say(f"{spec.name}: ended ({what}); restart in {delay:.2f} s "
+                  f"(failure {len(run.failures)} of at most {spec.max_restarts} within {spec.restart_window_s:g} s)",
+                  level="warning")
+
+    def _mark_ready(self, run: ServiceRun, now: float) -> None:
+        run.state = "ready"
+        run.ready_at = now
+        self._cond.notify_all()
+
+    def _on_heartbeat(self, channel: str, data: bytes) -> None:
+        try:
+            hb = heartbeat_t.decode(data)
+        except Exception:  # a foreign message on the channel: not ours to die of
+            return
+        now = time.monotonic()
+        with self._cond:
+            self.heard[hb.name] = (hb, now)
+            for run in self.runs:
+                if (run.spec.ready == "heartbeat" and run.spec.ready_name == hb.name
+                        and run.state == "starting" and run.pid is not None
+                        and hb.state != "stopping" and self._is_ours(hb.pid, run.pid)):
+                    self._mark_ready(run, now)
+
+    def _is_ours(self, hb_pid: int, service_pid: int) -> bool:
+        """The heartbeat comes from this instance (itself, or a process of its group/session)."""
+        if hb_pid == service_pid:
+            return True
+        st = _proc_stat(hb_pid)
+        if not st:
+            return False
+        return st[2] == service_pid or hb_pid in descendants(service_pid)
+
+    def _failed_required(self) -> list[ServiceRun]:
+        return [r for r in self.runs if r.state == "failed" and r.spec.required]
+
+    # --- stopping ------------------------------------------------------------------------------
+    def _stop_one(self, run: ServiceRun, sig: int) -> None:
+        with self._cond:
+            if run.pid is None:
+                if run.state in ("starting", "ready", "backoff", "pending"):
+                    run.state = "stopped"
+                return
+            run.state = "stopping"
+            pgid = run.pid
+        try:
+            os.killpg(pgid, sig)
+        except ProcessLookupError:
+            pass
+        self._say(f"{run.spec.name}: {signal.Signals(sig).name} to process group {pgid}")
+        if not self._wait_gone(run, run.spec.stop_timeout_s):
+            self._say(f"{run.spec.name}: still running after {run.spec.stop_timeout_s:g} s: SIGKILL",
+                      level="warning")
+            try:
+                os.killpg(pgid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self._wait_gone(run, 3.0)
+
+    def _wait_gone(self, run: ServiceRun, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while run.pid is not None:
+                if self._thread is None or not self._thread.is_alive():
+                    self._tick()  # no monitor (never started or died): reap here
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.05))
+        return True
+
+    def _ours_alive(self) -> set[int]:
+        """Every live process started by this supervisor, however far it wandered."""
+        me = os.getpid()
+        found = set(self._adopted)
+        for pid in _all_pids():
+            if pid != me and _has_marker(pid, self._marker_bytes):
+                found.add(pid)
+        for r in self.runs:
+            if r.pid is not None:
+                found |= {r.pid} | descendants(r.pid)
+        return {p for p in found if (_proc_stat(p) or ("Z",))[0] != "Z"}
+
+    def _kill_leftovers(self) -> None:
+        for sig, grace in ((signal.SIGTERM, 1.0), (signal.SIGKILL, 2.0)):
+            left = self._ours_alive()
+            if not left:
+                break
+            self._say(f"{len(left)} leftover process(es) {sorted(left)}: {signal.Signals(sig).name}",
+                      level="warning")
+            for pid in left:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline:
+                with self._cond:
+                    self._adopt_and_reap_orphans()
+                if not self._ours_alive():
+                    break
+                time.sleep(0.05)
+        with self._cond:
+            self._adopt_and_reap_orphans()
+
+    def _adopt_and_reap_orphans(self) -> None:
+        """Descendants re-parented to us (we are a subreaper) are remembered while alive (their
+        environment shows the marker) and reaped when they end."""
+        me = os.getpid()
+        service_pids = {r.pid for r in self.runs if r.pid is not None}
+        for pid in _all_pids():
+            if pid in service_pids:
+                continue
+            st = _proc_stat(pid)
+            if not st or st[1] != me:
+                continue
+            if st[0] != "Z" and pid not in self._adopted and _has_marker(pid, self._marker_bytes):
+                self._adopted.add(pid)
+        for pid in list(self._adopted):
+            try:
+                done, _ = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                done = pid
+            if done == pid:
+                self._adopted.discard(pid)
+
+    # --- the supervisor's own heartbeat, errors and log ----------------------------------------
+    def _publish_heartbeat(self, force: bool = False) -> None:
+        now = time.time()
+        if self._lc is None or (not force and now - self._hb_last < 1.0):
+            return
+        self._hb_last = now
+        self._hb_seq += 1
+        msg = heartbeat_t()
+        msg.utime = int(now * 1e6)
+        msg.name = self.name
+        msg.pid = os.getpid()
+        msg.seq = self._hb_seq
+        with self._cond:
+            msg.state = self.state
+            msg.detail = " ".join(f"{r.spec.name}:{r.state}" for r in self.runs)
+            names, values = [], []
+            for r in self.runs:
+                names += [f"{r.spec.name}.state", f"{r.spec.name}.restarts", f"{r.spec.name}.pid"]
+                values += [STATE_CODE[r.state], r.restarts, r.pid or 0]
+            names += ["services_ready", "services_failed"]
+            values += [sum(r.state == "ready" for r in self.runs), sum(r.state == "failed" for r in self.runs)]
+        msg.counter_names = names
+        msg.counter_values = values
+        msg.ncounters = len(names)
+        try:
+            self._lc.publish(self.hb_channel, msg.encode())
+        except OSError:
+            pass
+
+    def _publish_error(self, reason: str) -> None:
+        if self._lc is None:
+            return
+        msg = error_t()
+        msg.utime = int(time.time() * 1e6)
+        msg.request_id = 0
+        msg.source = self.name
+        msg.channel = self.hb_channel
+        msg.code = 1
+        msg.reason = reason
+        try:
+            self._lc.publish(self.errors_channel, msg.encode())
+        except OSError:
+            pass
+
+    def _say(self, message: str, level: str = "info") -> None:
+        line = f"supervisor {level}: {message}"
+        if self.echo:
+            print(line, file=sys.stderr, flush=True)
+        if self._log_file:
+            stamp = datetime.now(timezone.utc).strftime("%H:%M:%S.%f")[:-3]
+            try:
+                self._log_file.write(f"{stamp} {line}\n")
+            except ValueError:
+                pass
+
+
+# --- `supervise status`: the service set as its heartbeats tell it -------------------------------
+
+def collect_heartbeats(url: str, listen_s: float = 1.5, channel: str = "HEARTBEAT") -> dict[str, heartbeat_t]:
+    lc = lcm.LCM(url)
+    latest: dict[str, heartbeat_t] = {}
+
+    def on(_ch: str, data: bytes) -> None:
+        try:
+            hb = heartbeat_t.decode(data)
+        except Exception:
+            return
+        latest[hb.name] = hb
+
+    lc.subscribe(channel, on)
+    deadline = time.monotonic() + listen_s
+    fd = lc.fileno()
+    while (left := deadline - time.monotonic()) > 0:
+        r, _, _ = select.select([fd], [], [], left)
+        if r:
+            lc.handle()
+    return latest
+
+
+def status_rows(latest: dict[str, heartbeat_t], now_s: float | None = None) -> list[dict[str, Any]]:
+    """One row per service: from the supervisors' heartbeats (state, pid, restarts) merged with the
+    services' own heartbeats (age, counters); services nobody supervises are listed too."""
+    now_s = time.time() if now_s is None else now_s
+    rows: dict[str, dict[str, Any]] = {}
+
+    def row(name: str) -> dict[str, Any]:
+        return rows.setdefault(name, {"name": name, "state": "-", "pid": None, "restarts": None,
+                                      "age_s": None, "counters": {}, "supervised_by": None})
+
+    sups = [hb for hb in latest.values() if any(n.endswith(".state") for n in hb.counter_names)]
+    for sup in sups:
+        r = row(sup.name)
+        r.update(state=sup.state, pid=sup.pid, age_s=now_s - sup.utime / 1e6)
+        counters = dict(zip(sup.counter_names, sup.counter_values))
+        r["counters"] = {k: v for k, v in counters.items() if "." not in k}
+        for key, value in counters.items():
+            svc, dot, what = key.rpartition(".")
+            if not dot:
+                continue
+            s = row(svc)
+            s["supervised_by"] = sup.name
+            if what == "state":
+                s["state"] = STATES[value] if 0 <= value < len(STATES) else str(value)
+            elif what == "restarts":
+                s["restarts"] = value
+            elif what == "pid":
+                s["pid"] = value or None
+    for name, hb in latest.items():
+        if hb in sups:
+            continue
+        r = row(name)
+        r["age_s"] = now_s - hb.utime / 1e6
+        r["counters"] = dict(zip(hb.counter_names, hb.counter_values))
+        r["heartbeat_state"] = hb.state
+        if r["pid"] is None:
+            r["pid"] = hb.pid
+        if r["state"] == "-":
+            r["state"] = hb.state
+    return list(rows.values())
+
+
+def format_table(rows: list[dict[str, Any]], max_counters: int = 6) -> str:
+    head = ("SERVICE", "STATE", "PID", "RESTARTS", "HEARTBEAT", "COUNTERS")
+    lines = [head]
+    for r in rows:
+        age = r.get("age_s")
+        counters = r.get("counters") or {}
+        shown = " ".join(f"{k}={v}" for k, v in list(counters.items())[:max_counters])
+        if len(counters) > max_counters:
+            shown += f" (+{len(counters) - max_counters})"
+        lines.append((str(r["name"]), str(r["state"]), str(r["pid"] or "-"),
+                      "-" if r.get("restarts") is None else str(r["restarts"]),
+                      "-" if age is None else f"{age:.1f} s ago", shown))
+    widths = [max(len(l[i]) for l in lines) for i in range(len(head) - 1)]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(l[:-1], widths)) + "  " + l[-1] for l in lines)
+
+
+__all__ = ["Supervisor", "SupervisorError", "ConfigError", "collect_heartbeats", "status_rows",
+           "format_table", "DEFAULT_CONFIG", "STATES"]
