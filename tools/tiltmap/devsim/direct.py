@@ -1,0 +1,101 @@
+"""Direct mode (--emit-points): the world points of sweeps, straight onto POINTS, without the
+devices, drivers or sync: for the map, planes and projection stages' accuracy tests.
+
+Stop-and-go: one revolution at each tilt, the unit at rest.  Continuous: the tilt moves from
+init to end at one tilt_inc per revolution (DESIGN §4 profile with the unit's base speed and
+acceleration) and every reading is placed at its own instant."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from tiltmap.ptu_driver.profile import AxisMove
+from tiltmap.scene import (FIRST_STEP, LAST_STEP, MAX_RANGE_M, MIN_RANGE_M, STEPS_PER_REV, Scene,
+                           beam_origin_and_direction, sigma_of_range)
+from tiltmap_lcm import point_cloud_t
+
+SCAN_HZ = 10.0
+
+
+def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_inc_deg: float,
+                pan_deg: float, noise_scale: float, rng: np.random.Generator,
+                continuous: bool = False, t_start: float = 0.0, base_speed_deg_s: float = 12.857,
+                accel_deg_s2: float = 102.86, upside_down: bool = False):
+    """Yields, per revolution: (scan start sim time, points, origins per point, variance, dt_s)."""
+    steps = np.arange(FIRST_STEP, LAST_STEP + 1)
+    period = 1.0 / SCAN_HZ
+    span = tilt_end_deg - tilt_init_deg
+    n = int(round(abs(span) / tilt_inc_deg)) + 1
+    move = None
+    if continuous:
+        v = tilt_inc_deg * SCAN_HZ                       # DESIGN §4: v = tilt_inc · f
+        move = AxisMove(t_start, tilt_init_deg, tilt_end_deg, v, base_speed_deg_s, accel_deg_s2)
+        n = int(math.floor(move.duration / period)) + 1
+    sign = 1.0 if span >= 0 else -1.0
+    dt = steps / (STEPS_PER_REV * SCAN_HZ)
+    for k in range(n):
+        ts = t_start + k * period
+        if continuous:
+            tilt = np.radians([move.position(ts + x) for x in dt])
+        else:
+            tilt = np.full(len(steps), math.radians(tilt_init_deg + sign * k * tilt_inc_deg))
+        o, d = beam_origin_and_direction(math.radians(pan_deg), tilt, steps, scene.robot, scene.h0,
+                                         upside_down)
+        r = scene.raycast(o, d, ts + period / 2, MAX_RANGE_M * 1.2)
+        hit = np.isfinite(r)
+        if noise_scale > 0:
+            sig = sigma_of_range(np.where(hit, r, 0.0)) * noise_scale
+            r = np.where(hit, np.rint((r + rng.normal(0.0, 1.0, len(r)) * sig) * 1000) / 1000, r)
+        ok = hit & (r >= MIN_RANGE_M) & (r <= MAX_RANGE_M)
+        yield ts, o[ok] + d[ok] * r[ok, None], o[ok], sigma_of_range(r[ok]) ** 2, dt[ok]
+
+
+def cloud_message(points, origins, variance, dt_s, scan_seq: int, sweep_id: int, start_utime: int,
+                  ground_truth: bool, shared_origin: bool) -> point_cloud_t:
+    msg = point_cloud_t()
+    msg.utime = start_utime
+    msg.scan_seq = scan_seq
+    msg.sweep_id = sweep_id
+    msg.scan_start_utime = start_utime
+    msg.ground_truth = ground_truth
+    msg.source = "devsim"
+    msg.npoints = len(points)
+    msg.xyz = points.astype(np.float32).tolist()
+    msg.variance = variance.astype(np.float32).tolist()
+    msg.dt_s = dt_s.astype(np.float32).tolist()
+    if shared_origin and len(points):
+        msg.origin_index = [0] * len(points)
+        msg.origins = [origins[0].astype(np.float32).tolist()]
+    else:
+        msg.origin_index = list(range(len(points)))
+        msg.origins = origins.astype(np.float32).tolist()
+    msg.norigins = len(msg.origins)
+    return msg
+
+
+def emit_points(args, scene: Scene, clock, publish, counters, stop_event) -> int:
+    rng = np.random.default_rng(args.seed)
+    seq = 0
+    time.sleep(max(args.start_delay, 0.0))
+    for sweep in range(args.sweeps):
+        t0 = clock.now()
+        for k, (ts, pts, orig, var, dt) in enumerate(sweep_scans(
+                scene, args.tilt_init, args.tilt_end, args.tilt_inc, args.pan, args.noise_scale,
+                rng, continuous=args.sweep_mode == "continuous", t_start=t0,
+                base_speed_deg_s=args.ptu_base_speed * args.ptu_resolution / 3600.0,
+                accel_deg_s2=args.ptu_accel * args.ptu_resolution / 3600.0,
+                upside_down=args.laser_upside_down)):
+            if stop_event.is_set():
+                return 0
+            if args.rate_hz > 0:
+                clock.sleep_until(t0 + k / args.rate_hz)
+            msg = cloud_message(pts, orig, var, dt, seq, sweep, clock.host_utime(ts),
+                                args.noise_scale == 0, args.sweep_mode != "continuous")
+            publish(args.points_channel, msg)
+            counters["points_scans"] = counters.get("points_scans", 0) + 1
+            counters["points_published"] = counters.get("points_published", 0) + len(pts)
+            seq += 1
+    return 0
+
