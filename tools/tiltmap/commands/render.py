@@ -1,0 +1,104 @@
+"""`tiltmap render INPUT --out DIR`: map.png and planes.png (DESIGN §8) from a map on disk.
+
+INPUT is one of: an lcm log (the last MLS_SNAPSHOT in it, with the PLANES of that snapshot), a
+snapshot file (an encoded mls_snapshot_t), a checkpoint (an encoded mls_block_list_t, raw or
+zlib-compressed), or a run's blocks.csv (with planes.json beside it for the planes' labels)."""
+from __future__ import annotations
+
+import json
+import sys
+import zlib
+from pathlib import Path
+
+LCM_LOG_MAGIC = bytes.fromhex("EDA1DA01")
+
+
+class InputError(ValueError):
+    pass
+
+
+def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_channel: str = "PLANES"):
+    """(blocks, planes) from any INPUT form; planes is a plane_list_t, a planes.json list or None."""
+    from tiltmap_lcm import mls_block_list_t, mls_snapshot_t, plane_list_t
+
+    from ..render import BlockColumns
+    from ..snapshot import SnapshotError, decode_snapshot
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    if path.suffix == ".csv":
+        blocks = BlockColumns.from_csv(path)
+        pj = path.with_name("planes.json")
+        planes = json.loads(pj.read_text()) if pj.exists() else None
+        return blocks, planes
+    data = path.read_bytes()
+    if data[:4] == LCM_LOG_MAGIC:
+        from ..lcmlog import events
+        snap, plane_msgs = None, []
+        for e in events(path, {snapshot_channel, planes_channel}):
+            try:
+                if e.channel == snapshot_channel:
+                    snap = mls_snapshot_t.decode(e.data)
+                else:
+                    plane_msgs.append(plane_list_t.decode(e.data))
+            except Exception:  # noqa: BLE001 - a bad message in a log is skipped, not fatal
+                continue
+        if snap is None:
+            raise InputError(f"{path}: no {snapshot_channel} message in this log")
+        try:
+            body = decode_snapshot(snap)
+        except SnapshotError as e:
+            raise InputError(f"{path}: last snapshot: {e}") from e
+        match = [p for p in plane_msgs if p.snapshot_seq == snap.seq and p.nblocks == body.nblocks]
+        return body, (match[-1] if match else None)
+    # a snapshot file, or a checkpoint (block list, raw or zlib)
+    for attempt in ("snapshot", "raw", "zlib"):
+        try:
+            if attempt == "snapshot":
+                return decode_snapshot(mls_snapshot_t.decode(data)), None
+            if attempt == "raw":
+                return mls_block_list_t.decode(data), None
+            return mls_block_list_t.decode(zlib.decompress(data)), None
+        except Exception:  # noqa: BLE001 - try the next form
+            continue
+    raise InputError(f"{path}: neither an lcm log, a snapshot, a checkpoint nor a blocks.csv")
+
+
+def run(args) -> int:
+    from ..render import RenderError, render_map
+
+    try:
+        blocks, planes = load_map(args.input)
+    except InputError as e:
+        print(f"tiltmap render: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    options = {}
+    if args.clip_z is not None:
+        options["clip_z"] = args.clip_z
+    if args.azimuth is not None:
+        options["azimuth_deg"] = args.azimuth
+    if args.elevation is not None:
+        options["elevation_deg"] = args.elevation
+    try:
+        a = render_map(blocks, out / "map.png", "kind", **options)
+        b = render_map(blocks, out / "planes.png", "plane", planes=planes, **options)
+    except RenderError as e:
+        print(f"tiltmap render: {e}", file=sys.stderr)
+        return 2
+    print(a)
+    print(b)
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("render", help="3D pictures map.png and planes.png of a map",
+                              description=__doc__)
+    p.add_argument("input", help="lcm log, snapshot file, checkpoint or blocks.csv")
+    p.add_argument("--out", required=True, help="directory for map.png and planes.png")
+    p.add_argument("--clip-z", type=float, default=None, help="hide blocks starting above this height (m)")
+    p.add_argument("--azimuth", type=float, default=None, help="view azimuth (deg, default -125)")
+    p.add_argument("--elevation", type=float, default=None, help="view elevation (deg, default 50)")
+    p.set_defaults(func=run)
