@@ -59,11 +59,11 @@ class SupervisorError(RuntimeError):
     pass
 
 
-def set_child_subreaper() -> bool:
+def set_child_subreaper(on: bool = True) -> bool:
     """Orphaned descendants become our children instead of init's (Linux >= 3.4)."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1 if on else 0, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
 
@@ -279,6 +279,8 @@ class Supervisor:
             self._thread.join(timeout=5)
         self.state = "stopped"
         self._publish_heartbeat(force=True)
+        if self.subreaper:  # give the process back its normal self (./tiltmap run goes on after us)
+            set_child_subreaper(False)
         self._say("all services stopped")
         if self._log_file:
             self._log_file.close()
@@ -440,7 +442,7 @@ class Supervisor:
         if len(run.failures) > spec.max_restarts:
             run.state = "failed"
             run.give_up_reason = (
-                f"gave up on {spec.name}: {len(run.failures)} failures within {spec.restart_window_s:g} s "
+                f"gave up on {spec.name}: {len(run.failures)} failure{'s' if len(run.failures) != 1 else ''} within {spec.restart_window_s:g} s "
                 f"(max_restarts = {spec.max_restarts}), last: {what}; see {run.log_path}")
             self._say("GIVING UP: " + run.give_up_reason, level="error")
             self._publish_error(run.give_up_reason)
