@@ -9,8 +9,8 @@ target_include_directories(tiltmap_sync_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(tiltmap_sync_core PUBLIC Eigen3::Eigen)
 target_compile_options(tiltmap_sync_core PRIVATE -O3)
 
-#add_executable(tiltmap-sync sync_main.cc synchronizer.cc sweep_runner.cc)
-#target_link_libraries(tiltmap-sync PRIVATE tiltmap_sync_core tiltmap_common)
+add_executable(tiltmap-sync sync_main.cc synchronizer.cc)
+target_link_libraries(tiltmap-sync PRIVATE tiltmap_sync_core tiltmap_common)
 
 tiltmap_add_test(sync_test tilt_profile_test.cc kinematics_test.cc scan_converter_test.cc
   LIBS tiltmap_sync_core)

@@ -22,41 +22,46 @@ TiltProfile::TiltProfile(const MoveParams& p) : p_(p) {
   const double a = ramps ? p.accel : 1.0;  // unused when !ramps
   double t = 0, d = 0, w = p.start_speed;
 
-  // 1. Moving away from the target faster than the base speed: brake to -vb first.
-  if (ramps && w < -vb) add(t, d, w, a, (-vb - w) / a);
-  // 2. Within the base speed (or no ramps at all) the speed steps at once.
-  if (!ramps || std::fabs(w) <= vb) w = std::min(v, ramps ? vb : v);
-  const double R = D - d;  // distance left (d <= 0 after a reversal)
-
-  if (!ramps || (w <= vb && v <= vb)) {
-    // Constant speed (v <= vb, or no acceleration limit): DESIGN §4 first case.
-    if (R > 0) add(t, d, w, 0.0, R / w);
+  if (!ramps || v <= vb) {
+    // Constant speed (DESIGN §4 first case): speed changes at or below vb are instant, and the
+    // shared model (services/ptu_driver/profile.py) keeps v whatever the axis was doing.
+    if (D > 0) add(t, d, w = v, 0.0, D / v);
   } else {
-    auto brake_dist = [&](double x) { return x > vb ? (x * x - vb * vb) / (2 * a) : 0.0; };
-    const double target_a = std::max(v, vb);  // phase A: towards v (below vb the speed steps)
-    const double dA = std::fabs(target_a * target_a - w * w) / (2 * a);
-    const double dC = brake_dist(v);
-    if (brake_dist(w) > R) {
-      // Too close to brake to vb: brake until the target, stop there.
-      double disc = std::max(w * w - 2 * a * R, 0.0);
-      add(t, d, w, -a, (w - std::sqrt(disc)) / a);
-    } else if (v < vb) {
-      // Brake to vb, step down to v, cruise, stop.
-      add(t, d, w, -a, (w - vb) / a);
-      w = v;
-      add(t, d, w, 0.0, (D - d) / v);
+    // 1. Going away from the target faster than vb: brake to vb, stop, then start from rest.
+    if (w < 0) {
+      w = -w;
+      if (w > vb) {
+        const double dur = (w - vb) / a;
+        w = -w;
+        add(t, d, w, a, dur);
+      }
+      w = vb;
+    } else {
+      // 2. From rest or slower than vb: the stepper starts at vb without a ramp.
+      w = std::max(w, vb);
+    }
+    const double R = D - d;  // distance left (d <= 0 after a reversal)
+    const double dA = std::fabs(v * v - w * w) / (2 * a);
+    const double dC = (v * v - vb * vb) / (2 * a);
+    if (R <= 0) {
+      // nothing left to do
     } else if (dA + dC <= R) {
-      // Trapezoid: to v, cruise, brake to vb.
-      add(t, d, w, target_a > w ? a : -a, std::fabs(target_a - w) / a);
-      w = target_a;
+      // 3. Trapezoid: to v (accelerating or braking), cruise, brake to vb, stop at the target.
+      add(t, d, w, v > w ? a : -a, std::fabs(v - w) / a);
+      w = v;
       add(t, d, w, 0.0, (R - dA - dC) / v);
       add(t, d, w, -a, (v - vb) / a);
     } else {
-      // Triangle from the current speed w (< v): peak vm, then brake to vb.
-      double vm = std::sqrt(a * R + 0.5 * (w * w + vb * vb));
-      vm = std::max(vm, w);
-      add(t, d, w, a, (vm - w) / a);
-      add(t, d, w, -a, (vm - vb) / a);
+      const double vm = std::sqrt((2 * a * R + w * w + vb * vb) / 2);
+      if (vm < w) {
+        // Too close even to brake to vb: brake all the way and stop at the target.
+        const double u_end = std::sqrt(std::max(w * w - 2 * a * R, 0.0));
+        add(t, d, w, -a, (w - u_end) / a);
+      } else {
+        // Triangle from the current speed: peak vm, then brake to vb.
+        add(t, d, w, a, (vm - w) / a);
+        add(t, d, w, -a, (vm - vb) / a);
+      }
     }
   }
   duration_ = t;

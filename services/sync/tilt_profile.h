@@ -3,14 +3,14 @@
 // The stepper starts and stops without a ramp up to its base speed vb, and changes speed at the
 // acceleration a above it.  From rest that gives the three cases of DESIGN §4: constant speed
 // (v <= vb), triangle (the move is too short to reach v) and trapezoid.  A move that replaces one
-// in its middle starts at the speed the axis already had along the new direction (start_speed,
-// negative: going the other way), so the same model also covers on-the-fly changes:
-//   1. going the wrong way faster than vb: brake at a down to vb, then reverse (a step within vb);
-//   2. any speed within vb jumps to min(v, vb);
-//   3. above vb: accelerate or brake at a to v, cruise, brake at a to vb and stop at the target;
-//      too short to reach v: a triangle from the current speed; too short even to brake to vb:
-//      brake at a until the target and stop there (the unit would overshoot and come back; that
-//      case is an approximation).
+// in its middle starts at the speed the axis already had along the new direction (start_speed;
+// negative: going the other way).  The mid-move model is the one shared with the PTU driver and
+// devsim (services/ptu_driver/profile.py):
+//   - v <= vb: constant speed v from the start, whatever the axis was doing;
+//   - going away faster than vb: brake at a to vb, stop, then start again from rest;
+//   - otherwise from w = max(start_speed, vb): accelerate or brake at a to v, cruise, brake at a to
+//     vb exactly at the target and stop; too short for v: a triangle with peak
+//     vm = sqrt((2aD + w² + vb²)/2); too short even to brake: brake all the way to the target.
 // Before the move the axis is at `from`, after it at `to`.
 #pragma once
 #include <array>

@@ -1,0 +1,23 @@
+// tiltmap-sync: laser scans + PTU moves + robot poses -> world points (POINTS), and sweeps.
+//   tiltmap-sync --config services/sync/sync.toml [--set sync.algorithm=2 ...]
+#include <exception>
+#include <iostream>
+
+#include "synchronizer.h"
+#include "tiltmap/config.h"
+#include "tiltmap/service.h"
+
+int main(int argc, char** argv) {
+  try {
+    tiltmap::Config config = tiltmap::Config::from_args(argc, argv);
+    tiltmap::sync::SyncOptions options = tiltmap::sync::SyncOptions::from_config(config);
+    tiltmap::Service svc("sync", config);
+    tiltmap::sync::Synchronizer sync(svc, options);
+    sync.subscribe();
+    svc.heartbeat().set_detail("algorithm " + std::to_string(static_cast<int>(options.converter.algorithm)));
+    return svc.run([&](int64_t now) { sync.on_tick(now); }, 20);
+  } catch (const std::exception& e) {
+    std::cerr << "sync: " << e.what() << "\n";
+    return 2;
+  }
+}
