@@ -1,0 +1,120 @@
+"""./tiltmap import: recorded point clouds (PCD, PLY, XYZ) into the map, with the same outputs as
+a run."""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} wants {n} comma-separated numbers, got {text!r}")
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{what} wants {n} finite comma-separated numbers, got {text!r}")
+    return values
+
+
+def register(sub) -> None:
+    p = sub.add_parser("import", help="map recorded point clouds (PCD, PLY, XYZ)",
+                       description="Feeds point clouds through the map server, planes and projection2d "
+                                   "and writes the same files as `tiltmap run`. --origin/--pose apply to "
+                                   "the cloud named just before them, or to every cloud when given first.")
+    p.add_argument("clouds", nargs="+", metavar="CLOUD", help="PCD (ascii/binary/binary_compressed), PLY or XYZ text")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--origin", action="append", default=[], type=lambda s: _floats(s, 3, "--origin"),
+                   help="sensor origin x,y,z of the cloud (in its own frame; default: the PCD VIEWPOINT, else 0,0,0)")
+    p.add_argument("--pose", action="append", default=[], type=lambda s: _floats(s, 6, "--pose"),
+                   help="pose x,y,z,roll,pitch,yaw (m, deg) of the cloud in the world")
+    p.add_argument("--min-range", type=float, default=0.0, help="drop points closer than this to the origin (m)")
+    p.add_argument("--max-range", type=float, default=math.inf, help="drop points farther than this (m)")
+    p.add_argument("--units", choices=("mm", "cm", "m"), default="m", help="units of the files")
+    p.add_argument("--level", action="store_true",
+                   help="find the floor plane and rotate so that the floor is z = 0 and level")
+    p.add_argument("--robot-size", type=float, default=0.5, help="robot height for the 2D grid (m)")
+    p.add_argument("--set", action="append", default=[], metavar="SVC.FIELD=VALUE", help="supervisor override")
+    p.add_argument("--lcm-url", help="LCM URL (default: a private port on this host, ttl=0)")
+    p.set_defaults(func=main)
+
+
+def per_cloud(values: list, n: int, what: str) -> list:
+    if len(values) in (0, 1):
+        return [values[0] if values else None] * n
+    if len(values) != n:
+        raise ValueError(f"give {what} once for all clouds or once per cloud ({n}), not {len(values)} times")
+    return values
+
+
+def main(args: argparse.Namespace) -> int:
+    import lcm
+
+    from .. import pipeline
+    from ..cloud_import import cloud_messages, prepare_cloud
+    from ..cloud_io import CloudError, read_cloud
+    from ..recording import Recorder
+    from ..supervisor import Supervisor, SupervisorError
+
+    try:
+        origins = per_cloud(args.origin, len(args.clouds), "--origin")
+        poses = per_cloud(args.pose, len(args.clouds), "--pose")
+        clouds = []
+        for path, origin, pose in zip(args.clouds, origins, poses):
+            points, file_origin = read_cloud(path)
+            cloud = prepare_cloud(Path(path).name, points, file_origin, units=args.units, origin=origin,
+                                  pose=pose, min_range=args.min_range, max_range=args.max_range,
+                                  level=args.level)
+            print(f"tiltmap import: {path}: {len(cloud.points)} points, sensor at "
+                  f"({cloud.origin[0]:.2f}, {cloud.origin[1]:.2f}, {cloud.origin[2]:.2f}) m", file=sys.stderr)
+            clouds.append(cloud)
+    except (CloudError, ValueError) as e:
+        print(f"tiltmap import: {e}", file=sys.stderr)
+        return 2
+
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    url = pipeline.bus_url(args.lcm_url)
+    log_path = out / "bus.lcmlog"
+    recorder = Recorder(log_path, ".*", url)
+    listener = pipeline.listen_outputs(url)
+    variables = {"robot_size_mm": str(round(args.robot_size * 1000))}
+    supervisor = Supervisor(pipeline.DEFAULT_CONFIG, overrides=args.set, vars=variables, log_dir=out / "logs",
+                            lcm_url=url, only=["mls_map", "planes", "projection2d"], run_dir=out / "run")
+    timings = {}
+    t0 = time.monotonic()
+    try:
+        recorder.start()
+        supervisor.start()
+        timings["startup_s"] = time.monotonic() - t0
+        t0 = time.monotonic()
+        bus = lcm.LCM(url)
+        seq, utime = 0, int(time.time() * 1e6)
+        total = sum(len(c.points) for c in clouds)
+        sent = 0
+        for cloud in clouds:
+            for msg in cloud_messages(cloud, seq, utime):
+                bus.publish("POINTS", msg.encode())
+                seq += 1
+                sent += msg.npoints
+                pipeline.progress_bar(sent / max(total, 1), f"{sent} points")
+                time.sleep(0.002)  # pace the datagrams so the receiver's socket buffer keeps up
+        sys.stderr.write("\n")
+        timings["insert_s"] = time.monotonic() - t0
+        t0 = time.monotonic()
+        collected = pipeline.collect_outputs(listener, lambda ch, m: bus.publish(ch, m.encode()))
+        timings["final_map_planes_grid_s"] = time.monotonic() - t0
+    except (pipeline.RunError, SupervisorError) as e:
+        print(f"tiltmap import: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
+        return 1
+    finally:
+        supervisor.stop()
+        recorder.stop()
+        listener.close()
+    params = {"clouds": args.clouds, "units": args.units, "level": args.level, "min_range": args.min_range,
+              "max_range": args.max_range, "robot_size_m": args.robot_size}
+    summary = pipeline.write_outputs(out, collected, log_path, params, timings)
+    pipeline.print_table(summary, out)
+    return 0

@@ -1,0 +1,104 @@
+"""./tiltmap run: the whole service set on the simulated devices (or the real ones), sweeps, and
+the files of DESIGN §8."""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="map a scene (simulated devices) or the room (--hardware) end to end",
+                       description="Starts the whole service set under the supervisor, runs the sweep(s) "
+                                   "and writes bus.lcmlog, points.npz, blocks.csv, planes.json, the nav_* "
+                                   "files, map.png, planes.png and summary.json into --out.")
+    p.add_argument("--scene", help="scene file (the shared format); required unless --hardware")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--robot-size", type=float, default=0.5, help="robot height for the 2D grid (m)")
+    p.add_argument("--sweeps", type=int, default=1, help="number of sweeps")
+    p.add_argument("--noise-scale", type=float, default=1.0, help="sensor noise factor (0 = exact ranges)")
+    p.add_argument("--seed", type=int, default=1, help="simulator seed")
+    p.add_argument("--hardware", action="store_true",
+                   help="the real devices (/dev/ttyACM0, /dev/ttyUSB0) instead of the simulator")
+    p.add_argument("--pan", type=float, default=0.0, help="pan of the sweep (deg)")
+    p.add_argument("--tilt-init", type=float, default=-45.0, help="first tilt (deg)")
+    p.add_argument("--tilt-end", type=float, default=15.0, help="last tilt (deg)")
+    p.add_argument("--tilt-inc", type=float, default=0.5, help="tilt per laser revolution (deg)")
+    p.add_argument("--config", help="supervisor file (default tools/services.toml or services.hardware.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="SVC.FIELD=VALUE",
+                   help="override a service field, e.g. planes.command=\"python3 my_planes.py\"")
+    p.add_argument("--lcm-url", help="LCM URL (default: a private port on this host, ttl=0)")
+    p.add_argument("--sweep-timeout", type=float, default=180.0, help="seconds allowed per sweep")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from .. import pipeline
+    from ..recording import Recorder
+    from ..scene import Scene
+    from ..supervisor import Supervisor, SupervisorError
+
+    if not args.hardware and not args.scene:
+        print("tiltmap run: --scene FILE is required (or --hardware)", file=sys.stderr)
+        return 2
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    run_dir = out / "run"
+    run_dir.mkdir(exist_ok=True)
+    url = pipeline.bus_url(args.lcm_url)
+    variables = {"run_dir": str(run_dir), "noise_scale": str(args.noise_scale), "seed": str(args.seed),
+                 "robot_size_mm": str(round(args.robot_size * 1000))}
+    params = {"robot_size_m": args.robot_size, "sweeps": args.sweeps, "noise_scale": args.noise_scale,
+              "seed": args.seed, "pan_deg": args.pan, "tilt_init_deg": args.tilt_init,
+              "tilt_end_deg": args.tilt_end, "tilt_inc_deg": args.tilt_inc, "lcm_url": url}
+    if not args.hardware:
+        try:
+            scene = Scene.load(args.scene)
+        except ValueError as e:
+            print(f"tiltmap run: {e}", file=sys.stderr)
+            return 2
+        variables.update({"scene": str(Path(args.scene).resolve()), "h0_mm": str(round(scene.h0 * 1000)),
+                          "robot_x_mm": str(round(scene.robot[0] * 1000)),
+                          "robot_y_mm": str(round(scene.robot[1] * 1000)),
+                          "robot_angle_deg": str(math.degrees(scene.robot[2]))})
+        params["scene"] = variables["scene"]
+    config = Path(args.config) if args.config else (
+        pipeline.HARDWARE_CONFIG if args.hardware else pipeline.DEFAULT_CONFIG)
+
+    timings: dict[str, float] = {}
+    t_start = time.monotonic()
+    log_path = out / "bus.lcmlog"
+    recorder = Recorder(log_path, ".*", url)
+    listener = pipeline.listen_outputs(url)
+    supervisor = Supervisor(config, overrides=args.set, vars=variables, log_dir=out / "logs", lcm_url=url,
+                            run_dir=run_dir)
+    try:
+        recorder.start()
+        print(f"tiltmap run: starting the service set ({config.name}) on {url}", file=sys.stderr)
+        supervisor.start()
+        timings["startup_s"] = time.monotonic() - t_start
+        t0 = time.monotonic()
+        import lcm as _lcm
+        bus = _lcm.LCM(url)
+        publish = lambda ch, msg: bus.publish(ch, msg.encode())  # noqa: E731
+        pipeline.run_sweeps(listener, publish, args.sweeps, args.pan, args.tilt_init, args.tilt_end,
+                            args.tilt_inc, args.sweep_timeout)
+        timings["sweeps_s"] = time.monotonic() - t0
+        t0 = time.monotonic()
+        collected = pipeline.collect_outputs(listener, publish)
+        timings["final_map_planes_grid_s"] = time.monotonic() - t0
+    except (pipeline.RunError, SupervisorError) as e:
+        print(f"tiltmap run: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
+        return 1
+    finally:
+        supervisor.stop()
+        recorder.stop()
+        listener.close()
+    t0 = time.monotonic()
+    summary = pipeline.write_outputs(out, collected, log_path, params, timings)
+    timings["write_outputs_s"] = time.monotonic() - t0
+    summary["timings_s"] = timings
+    pipeline.print_table(summary, out)
+    return 0

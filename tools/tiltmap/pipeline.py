@@ -1,0 +1,205 @@
+"""The main job: the whole service set on a bus, sweeps, then the files of DESIGN §8.
+
+`tiltmap run` (simulated devices from a scene, or the real ones), `tiltmap replay LOG --out DIR`
+and `tiltmap import CLOUD... --out DIR` differ only in where the data comes from; all three end in
+`collect_outputs` and `write_outputs`, so every source leaves the same files behind.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tiltmap_lcm import (heartbeat_t, mls_request_t, mls_snapshot_t, nav_grid_t, plane_list_t,
+                         sweep_request_t, sweep_status_t)
+
+from . import paths
+from .testbus import Listener, fresh_url
+
+DEFAULT_CONFIG = paths.REPO / "tools" / "services.toml"
+HARDWARE_CONFIG = paths.REPO / "tools" / "services.hardware.toml"
+CLASS_NAMES = ("unknown", "free", "obstacle", "negative")
+
+
+class RunError(RuntimeError):
+    pass
+
+
+@dataclass
+class Collected:
+    snapshot: mls_snapshot_t
+    planes: plane_list_t | None
+    grid: nav_grid_t | None
+    heartbeats: dict[str, heartbeat_t] = field(default_factory=dict)
+    sweeps: list[sweep_status_t] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+_request_ids = itertools.count(int(time.time()) % 100000 * 1000)
+
+
+def progress_bar(fraction: float, text: str, width: int = 30) -> None:
+    fraction = min(max(fraction, 0.0), 1.0)
+    filled = int(round(fraction * width))
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}% {text}   ")
+    sys.stderr.flush()
+
+
+def listen_outputs(url: str) -> Listener:
+    return Listener(url, {"SWEEP_STATUS": sweep_status_t, "MLS_SNAPSHOT": mls_snapshot_t,
+                          "PLANES": plane_list_t, "NAV_GRID": nav_grid_t, "HEARTBEAT": heartbeat_t})
+
+
+def run_sweeps(listener: Listener, publish, sweeps: int, pan_deg: float, tilt_init_deg: float,
+               tilt_end_deg: float, tilt_inc_deg: float, timeout_s: float = 120.0) -> list[sweep_status_t]:
+    """Sends one SWEEP_REQUEST per sweep and follows SWEEP_STATUS with a progress bar."""
+    done = []
+    for k in range(sweeps):
+        req = sweep_request_t()
+        req.utime = int(time.time() * 1e6)
+        req.request_id = next(_request_ids)
+        req.sender = "tiltmap-run"
+        req.pans_rad = [math.radians(pan_deg)]
+        req.npans = 1
+        req.tilt_init_rad = math.radians(tilt_init_deg)
+        req.tilt_end_rad = math.radians(tilt_end_deg)
+        req.tilt_inc_rad = math.radians(tilt_inc_deg)
+        seen = len(listener.messages["SWEEP_STATUS"])
+        publish("SWEEP_REQUEST", req)
+        deadline = time.monotonic() + timeout_s
+        final = None
+        while time.monotonic() < deadline:
+            with listener.cond:
+                listener.cond.wait(0.2)
+                mine = [s for s in listener.messages["SWEEP_STATUS"][seen:] if s.request_id == req.request_id]
+            if mine:
+                last = mine[-1]
+                progress_bar(last.progress, f"sweep {k + 1}/{sweeps}: {last.scans} scans")
+                if last.state in (sweep_status_t.DONE, sweep_status_t.FAILED):
+                    final = last
+                    break
+        sys.stderr.write("\n")
+        if final is None:
+            raise RunError(f"sweep {k + 1}: no DONE/FAILED on SWEEP_STATUS within {timeout_s:.0f} s "
+                           "(is sync running? see the service logs)")
+        if final.state == sweep_status_t.FAILED:
+            raise RunError(f"sweep {k + 1} failed: {final.message}")
+        done.append(final)
+    return done
+
+
+def collect_outputs(listener: Listener, publish, timeout_s: float = 60.0) -> Collected:
+    """Asks the map server for a full snapshot and waits for the planes and the grid made from it."""
+    t0 = time.monotonic()
+    req = mls_request_t()
+    req.utime = int(time.time() * 1e6)
+    req.request_id = next(_request_ids)
+    req.sender = "tiltmap-run"
+    req.kind = mls_request_t.SNAPSHOT
+    snapshot = None
+    for attempt in range(3):  # a request can be lost on UDP: ask again
+        publish("MLS_REQUEST", req)
+        try:
+            snapshot = listener.wait_for("MLS_SNAPSHOT", lambda m: m.request_id == req.request_id, timeout_s / 3)
+            break
+        except TimeoutError:
+            continue
+    if snapshot is None:
+        raise RunError("the map server did not answer MLS_REQUEST (is mls_map running?)")
+    t_snap = time.monotonic()
+    planes = grid = None
+    try:
+        planes = listener.wait_for("PLANES", lambda m: m.snapshot_seq == snapshot.seq, timeout_s)
+    except TimeoutError:
+        print("tiltmap: warning: no PLANES for the final snapshot (planes stage down?)", file=sys.stderr)
+    t_planes = time.monotonic()
+    try:
+        grid = listener.wait_for("NAV_GRID", lambda m: m.snapshot_seq == snapshot.seq, timeout_s)
+    except TimeoutError:
+        print("tiltmap: warning: no NAV_GRID for the final snapshot (projection2d down?)", file=sys.stderr)
+    t_grid = time.monotonic()
+    beats: dict[str, heartbeat_t] = {}
+    for hb in listener.messages["HEARTBEAT"]:
+        beats[hb.name] = hb
+    return Collected(snapshot, planes, grid, beats, list(listener.messages["SWEEP_STATUS"]),
+                     {"snapshot_wait_s": t_snap - t0, "planes_wait_s": t_planes - t_snap,
+                      "grid_wait_s": t_grid - t_planes})
+
+
+def counters(hb: heartbeat_t | None) -> dict[str, int]:
+    if hb is None:
+        return {}
+    return dict(zip(hb.counter_names, hb.counter_values))
+
+
+def write_outputs(out: Path, collected: Collected, log_path: Path | None, params: dict,
+                  timings: dict[str, float]) -> dict:
+    """Writes the files of DESIGN §8 into `out` and returns the summary."""
+    from . import mls_io, nav_io, planes_io, points_npz, render
+    from .snapshot import decode_snapshot
+
+    out.mkdir(parents=True, exist_ok=True)
+    body = decode_snapshot(collected.snapshot)
+    plane_of_block = planes_io.plane_of_block(collected.planes, body.nblocks) if collected.planes else None
+    mls_io.write_blocks_csv(body, out / "blocks.csv", plane_of_block)
+    if collected.planes is not None:
+        planes_io.write_planes_json(collected.planes, out / "planes.json")
+    else:
+        (out / "planes.json").write_text("[]\n")
+    if collected.grid is not None:
+        nav_io.write_grid_files(collected.grid, out)
+    if log_path is not None and log_path.exists():
+        points_npz.write_points_npz(log_path, out / "points.npz")
+    render.render_map(body, out / "map.png", color_by="kind")
+    render.render_map(body, out / "planes.png", color_by="plane", plane_of_block=plane_of_block,
+                      planes=collected.planes)
+
+    summary = {
+        "scans": int(sum(counters(collected.heartbeats.get("sync")).get(k, 0) for k in ("scans_in",))),
+        "points_inserted": int(collected.snapshot.points_inserted),
+        "blocks": int(body.nblocks),
+        "planes": [] if collected.planes is None else [
+            {"id": p.id, "label": planes_io.LABELS.get(p.label, "other"), "inliers": p.ninliers,
+             "normal": list(p.normal), "point": list(p.point)} for p in collected.planes.planes],
+        "grid": {} if collected.grid is None else dict(zip(CLASS_NAMES, [int(c) for c in collected.grid.counts])),
+        "timings_s": timings,
+        "services": {name: {"state": hb.state, "counters": counters(hb)}
+                     for name, hb in sorted(collected.heartbeats.items())},
+        "parameters": params,
+    }
+    if collected.planes is not None:
+        summary["timings_s"]["planes_compute_s"] = collected.planes.compute_ms / 1000.0
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    return summary
+
+
+def print_table(summary: dict, out: Path) -> None:
+    rows = [("scans", summary["scans"]), ("points", summary["points_inserted"]),
+            ("blocks", summary["blocks"]), ("planes", len(summary["planes"]))]
+    labels: dict[str, int] = {}
+    for p in summary["planes"]:
+        labels[p["label"]] = labels.get(p["label"], 0) + 1
+    rows.append(("  by label", ", ".join(f"{k} {v}" for k, v in sorted(labels.items())) or "-"))
+    for name in CLASS_NAMES:
+        if name in summary["grid"]:
+            rows.append((f"grid {name} cells", summary["grid"][name]))
+    for k, v in summary["timings_s"].items():
+        rows.append((f"time {k}", f"{v:.2f} s"))
+    mem = summary["services"].get("mls_map", {}).get("counters", {}).get("memory_bytes")
+    if mem is not None:
+        rows.append(("map server memory", f"{mem / 1024:.0f} KiB"))
+    width = max(len(r[0]) for r in rows)
+    print(f"\ntiltmap run -> {out}")
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")
+    print("  files: " + ", ".join(sorted(p.name for p in out.iterdir() if p.is_file())))
+
+
+def bus_url(explicit: str | None) -> str:
+    """A run gets its own port (ttl=0) unless told otherwise, so two runs never mix."""
+    return explicit or os.environ.get("TILTMAP_RUN_LCM_URL") or fresh_url()
