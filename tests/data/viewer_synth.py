@@ -89,7 +89,8 @@ def synth_planes(body: mls_block_list_t, seq: int = 0) -> plane_list_t:
     horiz, vert = c["kind"] == 0, c["kind"] == 1
     groups = [
         ("floor", plane_t.FLOOR, horiz & (np.abs(c["z"]) < 0.04), (0, 0, 1)),
-        ("table", plane_t.TABLE, horiz & (np.abs(c["z"] - 0.75) < 0.04), (0, 0, 1)),
+        ("table", plane_t.TABLE, horiz & (np.abs(c["z"] - 0.75) < 0.04) & (np.abs(c["x"] - 4.6) < 0.62)
+         & (np.abs(c["y"] - 4.0) < 0.42), (0, 0, 1)),
         ("wall_w", plane_t.WALL, vert & (c["x"] < 0.05), (1, 0, 0)),
         ("wall_e", plane_t.WALL, vert & (c["x"] > 7.95), (-1, 0, 0)),
         ("wall_s", plane_t.WALL, vert & (c["y"] < 0.05) & (c["x"] > 0.05) & (c["x"] < 7.95), (0, 1, 0)),
