@@ -58,38 +58,33 @@ def fit_plane_ransac(points: np.ndarray, threshold: float, iterations: int = 300
     return n, d, inliers
 
 
-def level_transform(points: np.ndarray, origin: np.ndarray, threshold: float = 0.03,
-                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def level_transform(points: np.ndarray, origin: np.ndarray, up_hint=(0.0, 0.0, 1.0),
+                    threshold: float = 0.03, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """A rigid transform (R, t) that puts the floor at z = 0, level, with the sensor above it,
     for clouds recorded in a sensor frame.
 
-    The largest planes are extracted one after another (each normal turned towards the sensor).
-    The vertical is the normal that the other large planes are most nearly perpendicular to
-    (walls) or parallel to (floor, ceiling); the floor is the largest horizontal plane that the
-    sensor sees from above."""
+    A box-shaped room is symmetric (floor, ceiling and walls are all mutually perpendicular), so the
+    cloud alone cannot say which way is up: `up_hint` is the sensor-frame direction that is roughly
+    up (within 45°; +z for a laser, -y for most cameras).  The largest planes are extracted one after
+    another, each normal turned towards the sensor; the floor is the largest of those whose normal is
+    within 45° of the hint (a plane the sensor sees from above), refitted by least squares."""
+    hint = np.asarray(up_hint, dtype=float)
+    hint /= np.linalg.norm(hint)
     rest = points.copy()
-    planes = []
-    for k in range(6):
+    floor = None
+    for k in range(8):
         if len(rest) < 100:
             break
         n, d, inl = fit_plane_ransac(rest, threshold, seed=seed + k)
-        if n is None or inl.sum() < 0.05 * len(points):
+        if n is None or inl.sum() < 0.03 * len(points):
             break
         if n @ origin - d < 0:  # orient towards the sensor
             n, d = -n, -d
-        planes.append((n, d, int(inl.sum())))
+        if n @ hint > math.cos(math.radians(45)) and (floor is None or inl.sum() > floor[2]):
+            floor = (n, d, int(inl.sum()))
         rest = rest[~inl]
-    if not planes:
-        raise ValueError("level: no plane found to level the cloud on")
-    # 'up' candidates: every large plane's normal; the vertical direction is the one that most
-    # other large planes are perpendicular to (walls) or parallel to (ceiling).
-    def score(n):
-        return sum(w * max(abs(n @ m) ** 2, 1 - abs(n @ m)) for m, _, w in planes)
-    up_plane = max(planes, key=lambda p: (score(p[0]), p[2]))
-    up = up_plane[0]
-    # choose between the floor (sensor above, normal = up) and a ceiling seen from below
-    horizontal = [p for p in planes if abs(p[0] @ up) > 0.95]
-    floor = max(horizontal, key=lambda p: (p[0] @ up > 0, p[2]))
+    if floor is None:
+        raise ValueError("level: no large plane below the sensor within 45° of the up hint")
     n, d = floor[0], floor[1]
     # rotation taking n to +z
     z = np.array([0.0, 0.0, 1.0])
@@ -107,7 +102,8 @@ def level_transform(points: np.ndarray, origin: np.ndarray, threshold: float = 0
 def prepare_cloud(name: str, points: np.ndarray, file_origin: np.ndarray | None, *, units: str = "m",
                   origin: tuple[float, float, float] | None = None,
                   pose: tuple[float, ...] | None = None, min_range: float = 0.0,
-                  max_range: float = math.inf, level: bool = False) -> CloudInWorld:
+                  max_range: float = math.inf, level: bool = False,
+                  up_hint=(0.0, 0.0, 1.0)) -> CloudInWorld:
     scale = UNITS[units]
     pts = np.asarray(points, dtype=float) * scale
     o = np.array(origin, dtype=float) if origin is not None else (
@@ -116,7 +112,7 @@ def prepare_cloud(name: str, points: np.ndarray, file_origin: np.ndarray | None,
     keep = (r >= min_range) & (r <= max_range) & np.isfinite(r)
     pts = pts[keep]
     if level:
-        R, t = level_transform(pts, o)
+        R, t = level_transform(pts, o, up_hint)
         pts = pts @ R.T + t
         o = R @ o + t
     if pose is not None:

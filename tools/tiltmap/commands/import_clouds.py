@@ -35,6 +35,9 @@ def register(sub) -> None:
     p.add_argument("--units", choices=("mm", "cm", "m"), default="m", help="units of the files")
     p.add_argument("--level", action="store_true",
                    help="find the floor plane and rotate so that the floor is z = 0 and level")
+    p.add_argument("--up", default="0,0,1", type=lambda s: _floats(s, 3, "--up"),
+                   help="with --level: the sensor-frame direction that is roughly up (default 0,0,1; "
+                        "most cameras: 0,-1,0)")
     p.add_argument("--robot-size", type=float, default=0.5, help="robot height for the 2D grid (m)")
     p.add_argument("--set", action="append", default=[], metavar="SVC.FIELD=VALUE", help="supervisor override")
     p.add_argument("--lcm-url", help="LCM URL (default: a private port on this host, ttl=0)")
@@ -66,7 +69,7 @@ def main(args: argparse.Namespace) -> int:
             points, file_origin = read_cloud(path)
             cloud = prepare_cloud(Path(path).name, points, file_origin, units=args.units, origin=origin,
                                   pose=pose, min_range=args.min_range, max_range=args.max_range,
-                                  level=args.level)
+                                  level=args.level, up_hint=args.up)
             print(f"tiltmap import: {path}: {len(cloud.points)} points, sensor at "
                   f"({cloud.origin[0]:.2f}, {cloud.origin[1]:.2f}, {cloud.origin[2]:.2f}) m", file=sys.stderr)
             clouds.append(cloud)
