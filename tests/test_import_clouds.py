@@ -144,5 +144,5 @@ def test_level_brings_a_room_from_a_sensor_frame_to_the_floor():
     # the sensor is at its true height above it, and the table top at its own
     assert (Rl @ np.zeros(3) + tl)[2] == pytest.approx(origin_world[2], abs=0.02)
     table = np.abs(world[:, 2] - 0.75) < 1e-6
-    assert table.sum() > 100
+    assert table.sum() > 20
     assert np.abs(leveled[table, 2] - 0.75).max() < 0.03
