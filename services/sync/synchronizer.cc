@@ -76,30 +76,41 @@ Synchronizer::Synchronizer(Service& svc, const SyncOptions& opt)
     svc_.heartbeat().count(c, 0);
 }
 
+// Raw subscriptions decoded here, so that a message that does not decode is counted and logged
+// (rejected_decode) instead of only printed by LCM.
 template <class T>
 struct Handler {
   Synchronizer* s;
+  Service* svc;
   void (Synchronizer::*fn)(const T&);
-  void handle(const lcm::ReceiveBuffer*, const std::string&, const T* m) { (s->*fn)(*m); }
+  void handle(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+    T m;
+    if (m.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
+      svc->reject("rejected_decode", "a message on " + channel + " does not decode as " +
+                  T::getTypeName() + " (" + std::to_string(rbuf->data_size) + " bytes)");
+      return;
+    }
+    (s->*fn)(m);
+  }
 };
+
+template <class T>
+static void subscribe_one(lcm::LCM& lc, const std::string& channel, Synchronizer* s, Service* svc,
+                          void (Synchronizer::*fn)(const T&), int queue = 0) {
+  auto* h = new Handler<T>{s, svc, fn};  // lives as long as the process
+  lcm::Subscription* sub = lc.subscribe(channel, &Handler<T>::handle, h);
+  if (queue > 0) sub->setQueueCapacity(queue);
+}
 
 void Synchronizer::subscribe() {
   auto& lc = svc_.lcm();
-  // The handler objects live as long as the process.
-  static Handler<tiltmap_lcm::laser_scan_t> h1{this, &Synchronizer::on_scan};
-  static Handler<tiltmap_lcm::ptu_motion_t> h2{this, &Synchronizer::on_motion};
-  static Handler<tiltmap_lcm::ptu_state_t> h3{this, &Synchronizer::on_state};
-  static Handler<tiltmap_lcm::pose2d_t> h4{this, &Synchronizer::on_pose};
-  static Handler<tiltmap_lcm::ptu_command_t> h5{this, &Synchronizer::on_command};
-  static Handler<tiltmap_lcm::error_t> h6{this, &Synchronizer::on_error};
-  static Handler<tiltmap_lcm::sweep_request_t> h7{this, &Synchronizer::on_sweep_request};
-  lc.subscribe(opt_.ch("LASER_SCAN"), &decltype(h1)::handle, &h1)->setQueueCapacity(64);
-  lc.subscribe(opt_.ch("PTU_MOTION"), &decltype(h2)::handle, &h2)->setQueueCapacity(64);
-  lc.subscribe(opt_.ch("PTU_STATE"), &decltype(h3)::handle, &h3);
-  lc.subscribe(opt_.ch("ROBOT_POSE"), &decltype(h4)::handle, &h4)->setQueueCapacity(64);
-  lc.subscribe(opt_.ch("PTU_COMMAND"), &decltype(h5)::handle, &h5);
-  lc.subscribe(opt_.ch("ERRORS"), &decltype(h6)::handle, &h6);
-  lc.subscribe(opt_.ch("SWEEP_REQUEST"), &decltype(h7)::handle, &h7);
+  subscribe_one(lc, opt_.ch("LASER_SCAN"), this, &svc_, &Synchronizer::on_scan, 64);
+  subscribe_one(lc, opt_.ch("PTU_MOTION"), this, &svc_, &Synchronizer::on_motion, 64);
+  subscribe_one(lc, opt_.ch("PTU_STATE"), this, &svc_, &Synchronizer::on_state, 64);
+  subscribe_one(lc, opt_.ch("ROBOT_POSE"), this, &svc_, &Synchronizer::on_pose, 64);
+  subscribe_one(lc, opt_.ch("PTU_COMMAND"), this, &svc_, &Synchronizer::on_command, 64);
+  subscribe_one(lc, opt_.ch("ERRORS"), this, &svc_, &Synchronizer::on_error, 64);
+  subscribe_one(lc, opt_.ch("SWEEP_REQUEST"), this, &svc_, &Synchronizer::on_sweep_request, 16);
 }
 
 // ---------------------------------------------------------------------------------- data path
@@ -142,7 +153,7 @@ void Synchronizer::on_scan(const tiltmap_lcm::laser_scan_t& m) {
     hb.count("scans_queue_overflow");
     log_once("scans_queue_overflow", "scan queue full: dropped the oldest waiting scan");
   }
-  queue_.push_back(QueuedScan{m, m.scan_start_utime + static_cast<int64_t>(m.scan_period_s * 1e6), t_in});
+  queue_.push_back(QueuedScan{m, m.scan_start_utime + static_cast<int64_t>(m.scan_period_s * 1e6), t_in, false});
   process_queue();
 }
 
@@ -155,10 +166,16 @@ bool Synchronizer::blocked(const QueuedScan& q) const {
 }
 
 void Synchronizer::process_queue() {
-  expire_pending();
+  const bool expired = expire_pending();
   while (!queue_.empty()) {
     QueuedScan& q = queue_.front();
     if (!blocked(q)) {
+      if (q.waited && expired) {
+        // Released because the command it waited for was never answered.
+        svc_.heartbeat().count("scans_wait_timeout");
+        log_once("scans_wait_timeout", "scan " + std::to_string(q.msg.seq) +
+                 ": no PTU_MOTION for a pending PTU_COMMAND in time; placed with the moves known");
+      }
       place(q);
       queue_.pop_front();
       continue;
@@ -178,19 +195,25 @@ void Synchronizer::process_queue() {
       queue_.pop_front();
       continue;
     }
+    q.waited = true;
     break;
   }
 }
 
-void Synchronizer::expire_pending() {
+bool Synchronizer::expire_pending() {
+  bool any = false;
   for (auto it = pending_.begin(); it != pending_.end();) {
     if (bus_time_ - it->second > static_cast<int64_t>(opt_.command_timeout_s * 1e6)) {
       svc_.heartbeat().count("commands_unanswered");
+      log_once("commands_unanswered", "PTU_COMMAND " + std::to_string(it->first) +
+               ": neither PTU_MOTION nor ERRORS in time");
       it = pending_.erase(it);
+      any = true;
     } else {
       ++it;
     }
   }
+  return any;
 }
 
 void Synchronizer::place(const QueuedScan& q) {

@@ -62,6 +62,7 @@ class Synchronizer {
     tiltmap_lcm::laser_scan_t msg;
     int64_t end_utime;
     int64_t arrival_wall;
+    bool waited;
   };
   struct SweepWindow {
     int64_t sweep_id, t0, end;
@@ -103,7 +104,7 @@ class Synchronizer {
   void process_queue();
   bool blocked(const QueuedScan& q) const;
   void place(const QueuedScan& q);
-  void expire_pending();
+  bool expire_pending();
   void record_latency(double us);
   int64_t sweep_id_for(int64_t start, int64_t end) const;
   int64_t send_move(int8_t axes, double pan, double tilt, double speed);

@@ -1,0 +1,137 @@
+"""Shared pieces of the sync tests: message builders and an independent beam model.
+
+The beam model is written from plain rotations (pan about z, tilt about y with positive looking
+up, the scan centre 50 mm behind and 100 mm above the tilt axis), not from sync's DH chain, so a
+sign error in one is caught by the other (STYLE.md)."""
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tiltmap import paths
+from tiltmap_lcm import (heartbeat_t, laser_scan_t, point_cloud_t, pose2d_t, ptu_motion_t,
+                         ptu_state_t)
+
+REPO = paths.REPO
+SYNC_TOML = REPO / "services" / "sync" / "sync.toml"
+DEG = math.pi / 180
+
+
+def sync_binary() -> Path:
+    return Path(os.environ.get("TILTMAP_SYNC_BIN", paths.binary("tiltmap-sync")))
+
+
+def spawn_sync(bus, *sets: str, name: str = "sync"):
+    args = [sync_binary(), "--config", SYNC_TOML]
+    for s in sets:
+        args += ["--set", s]
+    return bus.spawn(args, name)
+
+
+def wait_ready(bus, listener, proc, timeout=10.0):
+    try:
+        listener.wait_for("HEARTBEAT", lambda m: m.name == "sync", timeout)
+    except TimeoutError:
+        raise AssertionError(f"sync gave no heartbeat; log:\n{bus.log_of(proc)}")
+
+
+def counters(hb: heartbeat_t) -> dict[str, int]:
+    return dict(zip(hb.counter_names, hb.counter_values))
+
+
+def latest_counters(listener, after: float | None = None, timeout=3.0) -> dict[str, int]:
+    """Counters of the first sync heartbeat that arrives from now on."""
+    n = len(listener.messages["HEARTBEAT"])
+    hb = listener.wait_for("HEARTBEAT", lambda m: m.name == "sync", timeout, count=1) if False else None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        new = [m for m in listener.messages["HEARTBEAT"][n:] if m.name == "sync"]
+        if new:
+            return counters(new[-1])
+        time.sleep(0.05)
+    raise TimeoutError("no sync heartbeat")
+
+
+def now_us() -> int:
+    return int(time.time() * 1e6)
+
+
+def make_scan(seq: int, start_us: int, ranges, period=0.1, first=44, cluster=1) -> laser_scan_t:
+    m = laser_scan_t()
+    m.utime = start_us + int(period * 1e6) + 5000
+    m.seq = seq
+    m.scan_start_utime = start_us
+    m.device_time_ms = start_us // 1000
+    m.device_timestamp_raw = (start_us // 1000) & 0xFFFFFF
+    m.scan_period_s = period
+    m.first_step = first
+    m.cluster = cluster
+    m.nranges = len(ranges)
+    m.last_step = first + cluster * len(ranges) - 1
+    m.ranges_mm = [int(r) for r in ranges]
+    return m
+
+
+def make_state(utime: int, pan: float, tilt: float, moving=False) -> ptu_state_t:
+    s = ptu_state_t()
+    s.utime = utime
+    s.connected = True
+    res = 0.0129 * DEG
+    s.pan_rad, s.tilt_rad = pan, tilt
+    s.pan_steps, s.tilt_steps = round(pan / res), round(tilt / res)
+    s.pan_target_steps, s.tilt_target_steps = s.pan_steps, s.tilt_steps
+    s.moving = moving
+    s.pan_resolution_rad = s.tilt_resolution_rad = res
+    s.pan_min_steps, s.pan_max_steps, s.tilt_min_steps, s.tilt_max_steps = -12000, 12000, -3600, 2400
+    return s
+
+
+def make_motion(seq, t0_us, axis, frm, to, v, vb, a, u0=0.0, request_id=0) -> ptu_motion_t:
+    m = ptu_motion_t()
+    m.utime = t0_us + 2000
+    m.seq = seq
+    m.request_id = request_id
+    m.axis = axis
+    m.t0_before_utime, m.t0_after_utime, m.t0_utime = t0_us - 3000, t0_us + 3000, t0_us
+    res = 0.0129 * DEG
+    m.from_rad, m.to_rad = frm, to
+    m.speed_rad_s, m.base_speed_rad_s, m.accel_rad_s2, m.start_speed_rad_s = v, vb, a, u0
+    m.from_steps, m.to_steps = round(frm / res), round(to / res)
+    m.speed_steps_s, m.base_speed_steps_s = round(v / res), round(vb / res)
+    m.accel_steps_s2, m.start_speed_steps_s = round(a / res), round(u0 / res)
+    m.resolution_rad = res
+    return m
+
+
+def make_pose(utime, x, y, theta, vx=0.0, vy=0.0, omega=0.0) -> pose2d_t:
+    p = pose2d_t()
+    p.utime, p.x, p.y, p.theta, p.vx, p.vy, p.omega = utime, x, y, theta, vx, vy, omega
+    return p
+
+
+def beam_points(pan, tilt, steps, ranges_m, h0=1.0, robot=(0.0, 0.0, 0.0), back=0.05, up=0.10):
+    """World points by plain rotations: T + Rz(pan + heading) · Ry(-tilt) · (centre + r·beam)."""
+    pan, tilt, steps, r = (np.broadcast_to(np.asarray(a, float), np.shape(steps))
+                           for a in (pan, tilt, steps, ranges_m))
+    L = (steps - 384) * 2 * math.pi / 1024
+    local = np.stack([-back + r * np.cos(L), r * np.sin(L), np.full_like(r, up)], axis=-1)
+    ct, st = np.cos(tilt), np.sin(tilt)
+    # Ry(-tilt): positive tilt raises the forward axis.
+    x1 = ct * local[:, 0] - st * local[:, 2]
+    z1 = st * local[:, 0] + ct * local[:, 2]
+    y1 = local[:, 1]
+    P = pan + robot[2]
+    cp, sp = np.cos(P), np.sin(P)
+    return np.stack([robot[0] + cp * x1 - sp * y1, robot[1] + sp * x1 + cp * y1, h0 + z1], axis=-1)
+
+
+def cloud_xyz(msg: point_cloud_t) -> np.ndarray:
+    return np.asarray(msg.xyz, dtype=np.float64).reshape(-1, 3)
+
+
+def cloud_origins(msg: point_cloud_t) -> np.ndarray:
+    return np.asarray(msg.origins, dtype=np.float64).reshape(-1, 3)[np.asarray(msg.origin_index)]
