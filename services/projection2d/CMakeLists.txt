@@ -1,0 +1,16 @@
+# projection2d: the MLS map projected to a 2D navigation grid sized to the robot (DESIGN §6).
+find_package(mrpt-maps REQUIRED)
+
+# The library: projection (no LCM, no MRPT) + the NAV_GRID codec (MRPT's grid, zlib).
+add_library(tiltmap_projection2d STATIC projection.cc nav_grid_codec.cc)
+target_include_directories(tiltmap_projection2d PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(tiltmap_projection2d PUBLIC tiltmap_common mrpt::maps)
+
+add_executable(tiltmap-projection2d main.cc)
+target_link_libraries(tiltmap-projection2d PRIVATE tiltmap_projection2d)
+
+# The office-map benchmark driver (bench/projection2d/run calls it).
+add_executable(tiltmap-projection2d-bench bench_main.cc)
+target_link_libraries(tiltmap-projection2d-bench PRIVATE tiltmap_projection2d)
+
+tiltmap_add_test(projection2d_test projection_test.cc nav_grid_codec_test.cc LIBS tiltmap_projection2d)

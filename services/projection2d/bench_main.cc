@@ -1,0 +1,47 @@
+// Benchmark driver: reads an mls_snapshot_t (lcm-encoded) from a file, projects it N times and
+// prints the figures bench/projection2d/run reports.
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <iterator>
+#include <string>
+#include <vector>
+
+#include "nav_grid_codec.h"
+#include "projection.h"
+#include "tiltmap/snapshot.h"
+
+namespace tp = tiltmap::projection2d;
+
+int main(int argc, char** argv) {
+  if (argc < 3) {
+    std::fprintf(stderr, "usage: tiltmap-projection2d-bench SNAPSHOT_FILE REPS [ROBOT_SIZE_M]\n");
+    return 2;
+  }
+  std::ifstream f(argv[1], std::ios::binary);
+  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  tiltmap_lcm::mls_snapshot_t s;
+  if (s.decode(bytes.data(), 0, static_cast<int>(bytes.size())) < 0) {
+    std::fprintf(stderr, "not an mls_snapshot_t: %s\n", argv[1]);
+    return 1;
+  }
+  auto map = tiltmap::decode_snapshot(s);
+  const int reps = std::max(1, std::atoi(argv[2]));
+  tp::ProjectionParams p;
+  if (argc > 3) p.robot_size_m = std::atof(argv[3]);
+  tp::NavGrid g = tp::project(map, p);
+  auto t0 = std::chrono::steady_clock::now();
+  for (int r = 0; r < reps; ++r) tp::project_into(map, p, g);
+  auto t1 = std::chrono::steady_clock::now();
+  auto msg = tp::make_nav_grid_message(g, p, s.seq, s.utime);
+  auto t2 = std::chrono::steady_clock::now();
+  double ms = std::chrono::duration<double, std::milli>(t1 - t0).count() / reps;
+  double encode_ms = std::chrono::duration<double, std::milli>(t2 - t1).count();
+  auto raw = tp::serialize_grid(tp::to_occupancy_grid(g));
+  std::printf("cells %d x %d blocks %d\n", g.width, g.height, map.nblocks);
+  std::printf("ms_per_grid %.4f\n", ms);
+  std::printf("encode_ms %.3f\n", encode_ms);
+  std::printf("nav_grid_msg_bytes %d\n", msg.getEncodedSize());
+  std::printf("mrpt_raw_bytes %zu\n", raw.size());
+  return 0;
+}

@@ -1,0 +1,41 @@
+// NAV_GRID on the wire (lcmtypes/nav_grid_t.lcm): the class raster as an MRPT
+// COccupancyGridMap2D (free 1, obstacle and negative obstacle 0, unknown 0.5), serialized with
+// MRPT's own archive so any MRPT program reads it as it is, plus the int8 raster; both zlib'd.
+#pragma once
+#include <cstdint>
+#include <stdexcept>
+#include <vector>
+
+#include <mrpt/maps/COccupancyGridMap2D.h>
+#include <tiltmap_lcm/nav_grid_t.hpp>
+
+#include "projection.h"
+
+namespace tiltmap::projection2d {
+
+struct NavGridError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// Largest blob a receiver inflates (16 M cells of 1 byte, MRPT's header on top).
+constexpr size_t kMaxGridBlobBytes = (16u << 20) + 4096;
+
+// The occupancy value MRPT reads for a class (its getCell() convention: 1 free, 0 occupied).
+float occupancy_of(int8_t cell_class);
+
+mrpt::maps::COccupancyGridMap2D to_occupancy_grid(const NavGrid& grid);
+std::vector<uint8_t> serialize_grid(const mrpt::maps::COccupancyGridMap2D& grid);
+// Throws NavGridError when the bytes are not a serialized COccupancyGridMap2D.
+mrpt::maps::COccupancyGridMap2D deserialize_grid(const uint8_t* data, size_t n);
+
+tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& grid, const ProjectionParams& params,
+                                              int64_t snapshot_seq, int64_t utime, bool compress = true);
+
+// Both blobs of a message, inflated and checked against its geometry (throws NavGridError).
+struct DecodedNavGrid {
+  NavGrid grid;  // classes and geometry (floor_z empty)
+  mrpt::maps::COccupancyGridMap2D occupancy;
+};
+DecodedNavGrid decode_nav_grid_message(const tiltmap_lcm::nav_grid_t& msg);
+
+}  // namespace tiltmap::projection2d
