@@ -46,7 +46,6 @@ def counters(hb: heartbeat_t) -> dict[str, int]:
 def latest_counters(listener, after: float | None = None, timeout=3.0) -> dict[str, int]:
     """Counters of the first sync heartbeat that arrives from now on."""
     n = len(listener.messages["HEARTBEAT"])
-    hb = listener.wait_for("HEARTBEAT", lambda m: m.name == "sync", timeout, count=1) if False else None
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         new = [m for m in listener.messages["HEARTBEAT"][n:] if m.name == "sync"]
@@ -98,11 +97,14 @@ def make_motion(seq, t0_us, axis, frm, to, v, vb, a, u0=0.0, request_id=0) -> pt
     m.axis = axis
     m.t0_before_utime, m.t0_after_utime, m.t0_utime = t0_us - 3000, t0_us + 3000, t0_us
     res = 0.0129 * DEG
+
+    def steps(x):
+        return round(x / res) if math.isfinite(x) else 0
     m.from_rad, m.to_rad = frm, to
     m.speed_rad_s, m.base_speed_rad_s, m.accel_rad_s2, m.start_speed_rad_s = v, vb, a, u0
-    m.from_steps, m.to_steps = round(frm / res), round(to / res)
-    m.speed_steps_s, m.base_speed_steps_s = round(v / res), round(vb / res)
-    m.accel_steps_s2, m.start_speed_steps_s = round(a / res), round(u0 / res)
+    m.from_steps, m.to_steps = steps(frm), steps(to)
+    m.speed_steps_s, m.base_speed_steps_s = steps(v), steps(vb)
+    m.accel_steps_s2, m.start_speed_steps_s = steps(a), steps(u0)
     m.resolution_rad = res
     return m
 
