@@ -1,0 +1,16 @@
+# planes: plane extraction on MLS snapshots (DESIGN §6).  The library knows nothing of LCM; the
+# process tiltmap-planes is the thin layer around it.
+find_package(Threads REQUIRED)
+
+add_library(tiltmap_planes STATIC block_normals.cc plane_detector.cc)
+target_include_directories(tiltmap_planes PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(tiltmap_planes PUBLIC Eigen3::Eigen)
+
+add_library(tiltmap_planes_io STATIC planes_io.cc)
+target_include_directories(tiltmap_planes_io PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(tiltmap_planes_io PUBLIC tiltmap_planes tiltmap_common)
+
+add_executable(tiltmap-planes planes_main.cc)
+target_link_libraries(tiltmap-planes PRIVATE tiltmap_planes_io Threads::Threads)
+
+tiltmap_add_test(planes_test plane_detector_test.cc planes_io_test.cc LIBS tiltmap_planes_io)

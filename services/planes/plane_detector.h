@@ -1,0 +1,93 @@
+// Plane extraction on MLS blocks: the thesis' variant of Efficient RANSAC (DESIGN §6; Schnabel,
+// Wahl & Klein 2007, on blocks instead of points).  A plain library: no LCM, no I/O.
+//
+//   PlaneOptions opt;                       // filled from planes.toml by the process
+//   PlaneResult r = detect_planes(blocks, opt);
+#pragma once
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace tiltmap::planes {
+
+// One MLS block as the snapshot gives it (mls_block_list_t columns, metres).
+struct Block {
+  int32_t i = 0, j = 0;       // cell
+  float x = 0, y = 0, z = 0;  // mean x, y; z = mean (horizontal) or top (vertical)
+  float height = 0;           // 0 horizontal; > 0 vertical, spanning [z - height, z]
+  bool vertical = false;
+  // The point a block stands for in distances and fits: its mean, or the middle of its span.
+  Eigen::Vector3d centre() const { return {x, y, z - 0.5 * height}; }
+};
+
+enum class Label : int8_t { kOther = 0, kFloor = 1, kCeiling = 2, kWall = 3, kTable = 4 };
+const char* label_name(Label label);
+
+// DESIGN §7 parameters in SI units (the TOML holds degrees and mm; the process converts).
+struct PlaneOptions {
+  double max_angle_rad = 15.0 * 3.14159265358979323846 / 180.0;  // max_angle (deg)
+  double epsilon_m = 0.030;                                       // epsilon (mm)
+  double probability = 0.99;                                      // probability
+  int radius_cells = 3;                                           // radius (cells)
+  double cell_size_m = 0.05;                                      // cell_size (mm)
+  int min_inliers = 40;          // τ: the smallest plane worth extracting (blocks)
+  int batch = 8;                 // candidates drawn between acceptance tests (the thesis' t)
+  int64_t max_candidates = 50000;  // safety cap on candidates per snapshot
+  bool similar_normal_test = true;  // false: the original test against every remaining block
+  bool split_components = false;    // keep only the largest connected piece of each plane
+  uint64_t seed = 1;
+  // Labels: the sensor height (robot_laser_height), how close to z = 0 the floor must be, how far
+  // from horizontal / vertical a plane may be to count as such, the smallest ceiling.
+  double sensor_height_m = 1.0;
+  double floor_max_abs_z_m = 0.25;
+  double label_angle_rad = 10.0 * 3.14159265358979323846 / 180.0;
+  double ceiling_min_area_m2 = 1.0;
+};
+
+struct Plane {
+  int id = 0;
+  Eigen::Vector3d point = Eigen::Vector3d::Zero();   // inliers' barycentre
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ(); // unit, oriented toward the sensor
+  std::vector<int> inliers;                          // indices into the block list
+  double rms_m = 0;
+  Label label = Label::kOther;
+  // Extent: the inliers' bounding rectangle in the plane along axis_u, axis_v from point.
+  Eigen::Vector3d axis_u = Eigen::Vector3d::UnitX(), axis_v = Eigen::Vector3d::UnitY();
+  double min_u = 0, max_u = 0, min_v = 0, max_v = 0;
+  bool vertical_blocks = false;  // made of vertical blocks (else horizontal patches)
+};
+
+struct PlaneResult {
+  std::vector<Plane> planes;
+  std::vector<int> leftover;           // blocks in no plane
+  std::vector<Eigen::Vector3d> normals;  // per block (unit; zero when it had too few neighbours)
+  int64_t candidates = 0;              // candidates generated
+  int64_t draws = 0;                   // random first blocks drawn (some give no candidate)
+  double normals_ms = 0, ransac_ms = 0;  // informative only (never part of the output messages)
+};
+
+// Normals per block by PCA over the same-kind blocks within radius cells (DESIGN §6).  Vertical
+// blocks contribute their bottom, middle and top points.  Near an edge the flattest of the full
+// neighbourhood and its four half-neighbourhoods wins, so a corner's blocks keep their wall's
+// normal instead of the average of two walls.
+std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, const PlaneOptions& opt);
+
+// The whole extraction: normals, candidates, acceptance, refit, labels.  Deterministic for a
+// given seed and block order.
+PlaneResult detect_planes(const std::vector<Block>& blocks, const PlaneOptions& opt);
+
+// Same, with normals given (e.g. to compare methods on one set of normals).
+PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
+                                       const std::vector<Eigen::Vector3d>& normals,
+                                       const PlaneOptions& opt);
+
+// Labels every plane (floor, ceiling, wall, table, other) from its attitude and height.
+void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt);
+
+// Candidates needed to find a plane of n blocks among N with probability p, k = 3 blocks per
+// candidate: T = ln(1 - p) / ln(1 - (n/N)^3) (thesis §4.4.2).
+double candidates_needed(double n, double N, double p);
+
+}  // namespace tiltmap::planes
