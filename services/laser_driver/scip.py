@@ -9,6 +9,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
+import numpy as np
+
 LF = b"\n"
 BLOCK = 64                      # data characters per line before its sum [spec p.9]
 TAG_MAX = 16                    # ';string' length limit (error 0G beyond)
@@ -61,13 +63,23 @@ def decode(chars: bytes) -> int:
 
 
 def encode_values(values, nchars: int) -> bytes:
-    return b"".join(encode(int(v), nchars) for v in values)
+    v = np.asarray(values, dtype=np.int64)
+    if v.size and (v.min() < 0 or v.max() >= 1 << (6 * nchars)):
+        raise ValueError(f"a value does not fit {nchars} SCIP characters")
+    shifts = 6 * np.arange(nchars - 1, -1, -1)
+    chars = ((v[:, None] >> shifts[None, :]) & 0x3F) + 0x30
+    return chars.astype(np.uint8).tobytes()
 
 
 def decode_values(payload: bytes, nchars: int) -> list[int]:
     if len(payload) % nchars:
         raise ScipError(f"{len(payload)} data characters are not a multiple of {nchars}")
-    return [decode(payload[k:k + nchars]) for k in range(0, len(payload), nchars)]
+    a = np.frombuffer(payload, dtype=np.uint8)
+    if a.size and (a.min() < 0x30 or a.max() > 0x6F):
+        raise ScipError("a byte outside '0'..'o' in the data")
+    a = (a.astype(np.int64) - 0x30).reshape(-1, nchars)
+    shifts = 6 * np.arange(nchars - 1, -1, -1)
+    return (a << shifts[None, :]).sum(axis=1).tolist()
 
 
 # --- building replies (sensor side) ---------------------------------------------------------

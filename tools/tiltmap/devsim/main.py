@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="laser clock rate error against the host (ppm, + = fast)")
     p.add_argument("--jitter-ms", type=float, default=0.0,
                    help="laser serial latency, uniform in [0, J] ms per reply and frame")
+    p.add_argument("--laser-motor-ppm", type=float, default=250.0,
+                   help="the laser motor's period error against 60/rpm on its own clock (ppm)")
     p.add_argument("--scip1", action="store_true", help="the laser powers up in SCIP 1.1")
     p.add_argument("--laser-upside-down", action="store_true")
     g = p.add_argument_group("faults")
@@ -213,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
             service.publish(args.truth_channel, msg)
 
         urg = UrgEmulator(laser_link, clock, DeviceClock(args.clock_offset_ms, args.clock_drift_ppm),
-                          physics, faults, args.seed, args.scip1, on_truth, service.counters)
+                          physics, faults, args.seed, args.scip1, on_truth, service.counters,
+                          args.laser_motor_ppm, state_version=lambda: ptu.version)
         devices.append((urg, PlugSchedule(args.laser_unplug), "laser"))
 
     def device_loop(dev, schedule, name):

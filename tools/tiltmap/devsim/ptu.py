@@ -50,11 +50,13 @@ class Axis:
     lower: int
     target: int = 0
     history: list[AxisMove] = field(default_factory=list)
+    version: int = 0               # +1 on every move: lets the laser know its readings are stale
 
     def current(self) -> AxisMove:
         return self.history[-1]
 
     def start(self, move: AxisMove) -> None:
+        self.version += 1
         self.history.append(move)
         if len(self.history) > 64:
             del self.history[:len(self.history) - 64]
@@ -119,7 +121,12 @@ class PtuEmulator:
                       m.base_speed, m.accel, m.upper_speed, m.lower_speed)
             ax.start(resting(t, 0.0))
             self.axes[name] = ax
+        self.generation = getattr(self, "generation", 0) + 1000
         self.slaved_targets: dict[str, int] = {}
+
+    @property
+    def version(self) -> int:
+        return sum(ax.version for ax in self.axes.values()) + self.generation
 
     def pan_tilt_at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """True pan and tilt (rad) at the given simulation instants."""

@@ -52,13 +52,21 @@ class Stream:
 class UrgEmulator:
     def __init__(self, link: PtyLink, clock: SimClock, device_clock: DeviceClock,
                  physics: LaserPhysics, faults: UrgFaults | None = None, seed: int = 0,
-                 scip1_startup: bool = False, on_truth=None, counters=None):
+                 scip1_startup: bool = False, on_truth=None, counters=None,
+                 motor_error_ppm: float = 250.0, state_version=None, prepare_s: float = 0.045):
         self.link, self.clock, self.devclock, self.physics = link, clock, device_clock, physics
         self.faults = faults or UrgFaults()
         self.rng = np.random.default_rng(seed + 7919)
         self.on_truth = on_truth or (lambda **kw: None)
         self.counters = counters if counters is not None else {}
         self.scip1_startup = scip1_startup
+        # a frame is measured `prepare_s` before it is due (ray casting takes milliseconds) and
+        # measured again at its due time if the pan-tilt started a move since (state_version)
+        self.state_version = state_version or (lambda: 0)
+        self.prepare_s = prepare_s
+        self.cache = None
+        # a real motor is servoed to ~600 rpm, not to a whole number of timer milliseconds
+        self.motor_factor = 1.0 + motor_error_ppm * 1e-6
         self.inbuf = bytearray()
         self.out: list[tuple[float, bytes]] = []       # (due sim time, bytes), FIFO
         self.lock = threading.Lock()
@@ -83,7 +91,7 @@ class UrgEmulator:
     def set_speed(self, level: int, t: float) -> None:
         """Revolutions are periodic on the device's clock; a new motor speed re-phases them."""
         self.speed_level = level
-        self.period_dev_ms = 60000.0 / self.rpm
+        self.period_dev_ms = 60000.0 / self.rpm * self.motor_factor
         self.phase_dev_ms = self.devclock.ms(t)
         self.phase_k0 = 0
 
@@ -120,7 +128,10 @@ class UrgEmulator:
         if self.out:
             t = min(t, self.out[0][0])
         if self.stream is not None:
-            t = min(t, self.frame_due(self.stream.next_k))
+            k = self.stream.next_k
+            t = min(t, self.frame_due(k))
+            if not self.is_prepared(k, self.stream.req):
+                t = min(t, self.frame_due(k) - self.prepare_s)
         return t
 
     def frame_due(self, k: int) -> float:
@@ -303,8 +314,31 @@ class UrgEmulator:
     def in_stall(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.faults.stalls)
 
+    def cache_key(self, k: int, req: scip.ScanRequest):
+        return (k, req.start, req.end, req.cluster, req.nchars)
+
+    def is_prepared(self, k: int, req: scip.ScanRequest) -> bool:
+        return self.cache is not None and self.cache[0] == self.cache_key(k, req)
+
+    def measure(self, k: int, req: scip.ScanRequest):
+        """(values, pan, tilt) of revolution k, cached while the pan-tilt's plan is unchanged."""
+        key, version = self.cache_key(k, req), self.state_version()
+        if self.cache is not None and self.cache[0] == key and self.cache[1] == version:
+            return self.cache[2]
+        t_start = self.revolution_start(k)
+        steps = np.arange(req.start, req.end + 1)
+        values, pan, tilt, _ = self.physics.measure(t_start, self.period_s, steps)
+        values = cluster_values(values, req.cluster)
+        if req.nchars == 2:
+            values = np.where(values > 4095, 0, values)
+        self.cache = (key, version, (values, pan, tilt))
+        return self.cache[2]
+
     def stream_frames(self, now: float) -> None:
         st = self.stream
+        if st is not None and not self.is_prepared(st.next_k, st.req) and \
+                now >= self.frame_due(st.next_k) - self.prepare_s:
+            self.measure(st.next_k, st.req)
         while st is not None and self.frame_due(st.next_k) <= now:
             k = st.next_k
             st.next_k += 1
@@ -330,11 +364,7 @@ class UrgEmulator:
 
     def frame(self, k: int, req: scip.ScanRequest, echo: bytes, status: bytes, t: float) -> bytes:
         t_start = self.revolution_start(k)
-        steps = np.arange(req.start, req.end + 1)
-        values, pan, tilt, _ = self.physics.measure(t_start, self.period_s, steps)
-        values = cluster_values(values, req.cluster)
-        if req.nchars == 2:
-            values = np.where(values > 4095, 0, values)
+        values, pan, tilt = self.measure(k, req)
         stamp = self.devclock.stamp(t_start)
         data = scip.scan_frame(echo, status, stamp, values, req.nchars)
         fault = 0
