@@ -428,6 +428,10 @@ void Synchronizer::on_sweep_request(const tiltmap_lcm::sweep_request_t& m) {
     s.message = why;
     svc_.lcm().publish(opt_.ch("SWEEP_STATUS"), &s);
   };
+  if (sweep_state_ != SweepState::kIdle && m.request_id == request_.request_id) {
+    svc_.heartbeat().count("sweep_requests_repeated");  // a client sending it again (UDP)
+    return;
+  }
   if (sweep_state_ != SweepState::kIdle)
     return refuse("busy with request " + std::to_string(request_.request_id));
   std::vector<double> pans(m.pans_rad.begin(), m.pans_rad.end());
