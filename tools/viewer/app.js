@@ -356,12 +356,13 @@ function onFrame(data) {
         break;
       case 'heartbeat': state.heartbeats.set(m.name, m); updateServices(); break;
       case 'sweep': updateSweep(m); break;
-      case 'pose': pose = m; placeRobot(); break;
-      case 'ptu': ptu = m; placeRobot(); break;
+      case 'pose': pose = m; placeRobot(); requestRender(); break;
+      case 'ptu': ptu = m; placeRobot(); requestRender(); break;
     }
     return;
   }
   const f = unpack(data);
+  requestRender();
   switch (f.header.type) {
     case 'snapshot':
       state.snapshot = f;
@@ -403,10 +404,15 @@ function connect() {
 }
 connect();
 
-// ------------------------------------------------------------------ render loop
+// ------------------------------------------------------------------ rendering, on demand
+// Drawn only when something changed (a message, the camera, a toggle): a software-rendered page
+// (headless, no GPU) stays responsive, and an idle viewer costs nothing.
+let framePending = false;
+function requestRender() {
+  if (!framePending) { framePending = true; requestAnimationFrame(frame); }
+}
 function frame() {
-  requestAnimationFrame(frame);
-  controls.update();
+  framePending = false;
   renderer.render(scene, camera);
   if (needsTitle && state.snapshot) {
     // after this frame has drawn the newest map: tests wait for this title
@@ -416,4 +422,7 @@ function frame() {
     if (socket && socket.readyState === 1) socket.send(JSON.stringify({ type: 'rendered', blocks: state.rendered, grid: !!state.grid }));
   }
 }
-requestAnimationFrame(frame);
+controls.addEventListener('change', requestRender);
+window.addEventListener('resize', requestRender);
+for (const el of document.querySelectorAll('#panel input')) el.addEventListener('change', requestRender);
+requestRender();

@@ -100,8 +100,10 @@ class Browser:
                     raise BrowserError(f"{method}: {reply['error']}")
                 return reply.get("result", {})
 
-    def navigate(self, url: str) -> None:
+    def navigate(self, url: str, timeout: float = 30.0) -> None:
+        """Opens url and waits until its document has loaded."""
         self.call("Page.navigate", {"url": url}, session=True)
+        self.wait_for(f"location.href === {json.dumps(url)} && document.readyState === 'complete'", timeout)
 
     def evaluate(self, expression: str):
         r = self.call("Runtime.evaluate", {"expression": expression, "returnByValue": True}, session=True)
@@ -111,12 +113,17 @@ class Browser:
 
     def wait_for(self, expression: str, timeout: float = 30.0, poll: float = 0.2):
         deadline = time.monotonic() + timeout
+        last_error = None
         while True:
-            value = self.evaluate(expression)
-            if value:
-                return value
+            try:
+                value = self.evaluate(expression)
+                if value:
+                    return value
+            except BrowserError as e:      # e.g. the page is still loading: not yet
+                last_error = e
             if time.monotonic() > deadline:
-                raise BrowserError(f"timed out waiting for {expression!r}; console: {self.console[-10:]}")
+                raise BrowserError(f"timed out waiting for {expression!r} ({last_error}); "
+                                   f"console: {self.console[-10:]}")
             time.sleep(poll)
 
     def screenshot(self, path: str | Path) -> Path:
