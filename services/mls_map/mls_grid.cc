@@ -1,0 +1,516 @@
+#include "mls_grid.h"
+
+#include <algorithm>
+#include <cstring>
+
+#include "ray_traversal.h"
+
+namespace tiltmap::mls {
+
+const char* reject_name(Reject r) {
+  switch (r) {
+    case Reject::kNone: return "none";
+    case Reject::kNonFinite: return "nonfinite";
+    case Reject::kVariance: return "variance";
+    case Reject::kBounds: return "bounds";
+    case Reject::kRange: return "range";
+  }
+  return "?";
+}
+
+MlsGrid::MlsGrid(const Options& options) : opt_(options) {
+  inv_cell_ = 1.0 / opt_.cell_size_m;
+  min_cell_i_ = -static_cast<int64_t>(opt_.growth_cells);
+  min_cell_j_ = -static_cast<int64_t>(opt_.growth_cells);
+  max_cell_i_ = static_cast<int64_t>(opt_.length_of_grid) + opt_.growth_cells;
+  max_cell_j_ = static_cast<int64_t>(opt_.width_of_grid) + opt_.growth_cells;
+  clear();
+}
+
+void MlsGrid::clear() {
+  cells_.clear();
+  cells_.shrink_to_fit();
+  dir_.clear();
+  dir_.shrink_to_fit();
+  dir_ti0_ = dir_tj0_ = dir_ni_ = dir_nj_ = 0;
+  touched_i0_ = touched_j0_ = 0;
+  touched_i1_ = touched_j1_ = -1;
+  blocks_.clear();
+  blocks_.shrink_to_fit();
+  free_head_ = kNone;
+  live_blocks_ = 0;
+  Stats fresh;
+  fresh.points_in = stats_.points_in;  // the input counters survive a CLEAR; the map does not
+  fresh.rejected_nonfinite = stats_.rejected_nonfinite;
+  fresh.rejected_variance = stats_.rejected_variance;
+  fresh.rejected_bounds = stats_.rejected_bounds;
+  fresh.rejected_range = stats_.rejected_range;
+  stats_ = fresh;
+}
+
+int16_t MlsGrid::to_mm_lo(double z) {
+  double v = std::floor(z * 1000.0);
+  return static_cast<int16_t>(std::clamp(v, -32767.0, 32767.0));
+}
+int16_t MlsGrid::to_mm_hi(double z) {
+  double v = std::ceil(z * 1000.0);
+  return static_cast<int16_t>(std::clamp(v, -32767.0, 32767.0));
+}
+
+// ------------------------------------------------------------------------------------ storage
+int32_t MlsGrid::tile_of(int64_t ti, int64_t tj) const {
+  int64_t a = ti - dir_ti0_, b = tj - dir_tj0_;
+  if (a < 0 || b < 0 || a >= dir_ni_ || b >= dir_nj_) return kNone;
+  return dir_[static_cast<size_t>(b * dir_ni_ + a)];
+}
+
+void MlsGrid::grow_directory(int64_t ti, int64_t tj) {
+  int64_t ti0 = dir_ni_ ? std::min(dir_ti0_, ti - 2) : ti - 2;
+  int64_t tj0 = dir_nj_ ? std::min(dir_tj0_, tj - 2) : tj - 2;
+  int64_t ti1 = dir_ni_ ? std::max(dir_ti0_ + dir_ni_, ti + 3) : ti + 3;
+  int64_t tj1 = dir_nj_ ? std::max(dir_tj0_ + dir_nj_, tj + 3) : tj + 3;
+  std::vector<int32_t> dir(static_cast<size_t>((ti1 - ti0) * (tj1 - tj0)), kNone);
+  for (int64_t b = 0; b < dir_nj_; ++b)
+    for (int64_t a = 0; a < dir_ni_; ++a)
+      dir[static_cast<size_t>((b + dir_tj0_ - tj0) * (ti1 - ti0) + (a + dir_ti0_ - ti0))] =
+          dir_[static_cast<size_t>(b * dir_ni_ + a)];
+  dir_.swap(dir);
+  dir_ti0_ = ti0;
+  dir_tj0_ = tj0;
+  dir_ni_ = ti1 - ti0;
+  dir_nj_ = tj1 - tj0;
+}
+
+Cell& MlsGrid::touch(int64_t i, int64_t j) {
+  const int64_t ti = i >> kTileBits, tj = j >> kTileBits;
+  int64_t a = ti - dir_ti0_, b = tj - dir_tj0_;
+  if (a < 0 || b < 0 || a >= dir_ni_ || b >= dir_nj_) {
+    grow_directory(ti, tj);
+    a = ti - dir_ti0_;
+    b = tj - dir_tj0_;
+  }
+  int32_t& tile = dir_[static_cast<size_t>(b * dir_ni_ + a)];
+  if (tile == kNone) {
+    tile = static_cast<int32_t>(cells_.size() / kTileCells);
+    cells_.resize(cells_.size() + kTileCells);
+    if (touched_i1_ < touched_i0_) {
+      touched_i0_ = touched_i1_ = i;
+      touched_j0_ = touched_j1_ = j;
+    }
+  }
+  touched_i0_ = std::min(touched_i0_, i);
+  touched_i1_ = std::max(touched_i1_, i);
+  touched_j0_ = std::min(touched_j0_, j);
+  touched_j1_ = std::max(touched_j1_, j);
+  const size_t local = static_cast<size_t>((i & (kTileSide - 1)) | ((j & (kTileSide - 1)) << kTileBits));
+  return cells_[static_cast<size_t>(tile) * kTileCells + local];
+}
+
+const Cell* MlsGrid::cell(int64_t i, int64_t j) const {
+  int32_t tile = tile_of(i >> kTileBits, j >> kTileBits);
+  if (tile == kNone) return nullptr;
+  const size_t local = static_cast<size_t>((i & (kTileSide - 1)) | ((j & (kTileSide - 1)) << kTileBits));
+  return &cells_[static_cast<size_t>(tile) * kTileCells + local];
+}
+
+bool MlsGrid::touched_range(int64_t& i0, int64_t& j0, int64_t& i1, int64_t& j1) const {
+  if (touched_i1_ < touched_i0_) return false;
+  i0 = touched_i0_;
+  j0 = touched_j0_;
+  i1 = touched_i1_;
+  j1 = touched_j1_;
+  return true;
+}
+
+int32_t MlsGrid::new_block() {
+  ++live_blocks_;
+  if (free_head_ != kNone) {
+    int32_t b = free_head_;
+    free_head_ = blocks_[static_cast<size_t>(b)].next;
+    return b;
+  }
+  if (blocks_.size() == blocks_.capacity())
+    blocks_.reserve(blocks_.capacity() + std::max<size_t>(4096, blocks_.capacity() / 4));
+  blocks_.emplace_back();
+  return static_cast<int32_t>(blocks_.size() - 1);
+}
+
+void MlsGrid::free_block(int32_t index) {
+  --live_blocks_;
+  blocks_[static_cast<size_t>(index)].next = free_head_;
+  blocks_[static_cast<size_t>(index)].hits_kind = 0;
+  free_head_ = index;
+}
+
+size_t MlsGrid::memory_bytes() const {
+  return sizeof(*this) + cells_.capacity() * sizeof(Cell) + dir_.capacity() * sizeof(int32_t) +
+         blocks_.capacity() * sizeof(Block);
+}
+
+// ------------------------------------------------------------------------------------ insertion
+float MlsGrid::carve_margin(float variance) const {
+  return static_cast<float>(std::max(0.5 * opt_.cell_size_m,
+                                     opt_.carve_margin_sigmas * std::sqrt(static_cast<double>(variance))));
+}
+
+Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
+  ++stats_.points_in;
+  for (int k = 0; k < 3; ++k) {
+    if (!std::isfinite(o[k]) || !std::isfinite(p[k])) {
+      ++stats_.rejected_nonfinite;
+      return Reject::kNonFinite;
+    }
+  }
+  if (!std::isfinite(variance) || !(variance > 0.0f)) {
+    ++stats_.rejected_variance;
+    return Reject::kVariance;
+  }
+  if (std::fabs(o[2]) > opt_.max_abs_z_m || std::fabs(p[2]) > opt_.max_abs_z_m) {
+    ++stats_.rejected_bounds;
+    return Reject::kBounds;
+  }
+  const double dx = static_cast<double>(p[0]) - o[0], dy = static_cast<double>(p[1]) - o[1],
+               dz = static_cast<double>(p[2]) - o[2];
+  const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
+  if (!(len <= opt_.max_range_m)) {
+    ++stats_.rejected_range;
+    return Reject::kRange;
+  }
+  // The segment traversed ends a hair before the hit (boundary_epsilon_m), in cell units.
+  const double back = len > opt_.boundary_epsilon_m ? 1.0 - opt_.boundary_epsilon_m / len : 1.0;
+  const double fox = (o[0] - opt_.origin_x_m) * inv_cell_, foy = (o[1] - opt_.origin_y_m) * inv_cell_;
+  const double fpx = fox + back * dx * inv_cell_, fpy = foy + back * dy * inv_cell_;
+  const int64_t ie = static_cast<int64_t>(std::floor(fpx)), je = static_cast<int64_t>(std::floor(fpy));
+  if (!in_bounds(static_cast<int64_t>(std::floor(fox)), static_cast<int64_t>(std::floor(foy))) ||
+      !in_bounds(ie, je)) {
+    ++stats_.rejected_bounds;
+    return Reject::kBounds;
+  }
+  const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
+  const double t_stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;
+  int64_t n = traverse_cells(fox, foy, fpx, fpy, [&](int64_t i, int64_t j, double t0, double t1) {
+    Cell& c = touch(i, j);
+    const bool end_cell = (i == ie && j == je);
+    float za = oz + static_cast<float>(t0) * seg_dz;
+    float zb = end_cell ? pz : oz + static_cast<float>(t1) * seg_dz;
+    const int16_t lo = to_mm_lo(std::min(za, zb)), hi = to_mm_hi(std::max(za, zb));
+    if (lo < c.observed_lo_mm) c.observed_lo_mm = lo;
+    if (hi > c.observed_hi_mm) c.observed_hi_mm = hi;
+    if (c.head != kNone && t0 < t_stop) {
+      const float zc = oz + static_cast<float>(std::min(t1, t_stop)) * seg_dz;
+      carve_cell(c, std::min(za, zc), std::max(za, zc), end_cell, pz);
+    }
+    return true;
+  });
+  stats_.cells_traversed += n;
+  // A block is a height estimate: what the point tells about z is the beam's variance projected
+  // on z (a wall hit by a level beam knows its height far better than its range), plus a floor
+  // for the beam's angular spread.
+  const double sin_elevation = len > 0 ? dz / len : 1.0;
+  const float variance_z = static_cast<float>(variance * sin_elevation * sin_elevation +
+                                              opt_.min_sigma_z_m * opt_.min_sigma_z_m);
+  add_point(touch(ie, je), p[0], p[1], p[2], variance_z);
+  ++stats_.points_inserted;
+  return Reject::kNone;
+}
+
+// The ray's span [zl, zh] in this cell opens a hole of diameter cell/4 (DESIGN §5).
+void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz) {
+  const float cs = static_cast<float>(opt_.cell_size_m);
+  const float pad = cs / 8.0f;
+  const float hl = zl - pad, hh = zh + pad;
+  int32_t prev = kNone;
+  int32_t bi = c.head;
+  auto unlink = [&](int32_t index) {
+    int32_t next = blocks_[static_cast<size_t>(index)].next;
+    if (prev == kNone) c.head = next; else blocks_[static_cast<size_t>(prev)].next = next;
+    free_block(index);
+    ++stats_.blocks_deleted;
+    return next;
+  };
+  while (bi != kNone) {
+    Block& b = blocks_[static_cast<size_t>(bi)];
+    if (b.bottom > hh) break;  // blocks are in height order: nothing above can be touched
+    if (end_cell && b.distance(pz) < cs) {  // the block this beam ends in is never carved by it
+      prev = bi;
+      bi = b.next;
+      continue;
+    }
+    if (b.kind() == kHorizontal) {
+      // A patch is deleted only when the beam crosses its level, not when it passes just above
+      // (grazing beams over a floor would otherwise eat the floor ahead of their hit).
+      if (zl <= b.z && b.z <= zh) {
+        bi = unlink(bi);
+      } else {
+        prev = bi;
+        bi = b.next;
+      }
+      continue;
+    }
+    if (b.top < hl) {
+      prev = bi;
+      bi = b.next;
+      continue;
+    }
+    if (hl <= b.bottom && hh >= b.top) {
+      bi = unlink(bi);
+      continue;
+    }
+    if (hl <= b.bottom) {          // cut the bottom
+      b.bottom = hh;
+      ++stats_.blocks_cut;
+    } else if (hh >= b.top) {      // cut the top: lower the top and the mean
+      b.top = hl;
+      ++stats_.blocks_cut;
+    } else {                       // split in two around the hole
+      Block upper = b;
+      upper.bottom = hh;
+      const float span = b.top - b.bottom;
+      const uint32_t hits = b.hits();
+      uint32_t up_hits = static_cast<uint32_t>(std::lround(hits * (upper.top - upper.bottom) / span));
+      up_hits = std::clamp<uint32_t>(up_hits, 1, std::max<uint32_t>(hits, 1));
+      upper.set(up_hits, kVertical);
+      upper.z = std::clamp(b.z, upper.bottom, upper.top);
+      b.top = hl;
+      b.set(std::max<uint32_t>(1, hits > up_hits ? hits - up_hits : 1), kVertical);
+      b.z = std::clamp(b.z, b.bottom, b.top);
+      ++stats_.blocks_split;
+      ++stats_.blocks_created;
+      int32_t ui = new_block();  // may move blocks_: use indices from here on
+      upper.next = blocks_[static_cast<size_t>(bi)].next;
+      blocks_[static_cast<size_t>(ui)] = upper;
+      blocks_[static_cast<size_t>(bi)].next = ui;
+      if (blocks_[static_cast<size_t>(bi)].top - blocks_[static_cast<size_t>(bi)].bottom < cs) {
+        unlink(bi);
+      } else {
+        prev = bi;
+      }
+      if (upper.top - upper.bottom < cs) {
+        bi = unlink(ui);
+      } else {
+        prev = ui;
+        bi = upper.next;
+      }
+      continue;
+    }
+    b.z = std::clamp(b.z, b.bottom, b.top);
+    if (b.top - b.bottom < cs) {   // a vertical block left shorter than a cell is gone
+      bi = unlink(bi);
+    } else {
+      prev = bi;
+      bi = b.next;
+    }
+  }
+}
+
+void MlsGrid::kalman(Block& b, float px, float py, float pz, float variance) {
+  if (b.kind() == kHorizontal) {
+    // Within a cell of the mean but beyond 3σ of the innovation: a vertical structure (DESIGN §5).
+    const float gate = 3.0f * std::sqrt(b.variance + variance);
+    if (std::fabs(pz - b.z) > gate) {
+      b.set(b.hits(), kVertical);
+      b.bottom = std::min(b.z, pz);
+      b.top = std::max(b.z, pz);
+    }
+  }
+  const float k = b.variance / (b.variance + variance);
+  b.x += k * (px - b.x);
+  b.y += k * (py - b.y);
+  b.z += k * (pz - b.z);
+  b.variance = (1.0f - k) * b.variance;
+  if (b.kind() == kVertical) {
+    b.bottom = std::min(b.bottom, pz);
+    b.top = std::max(b.top, pz);
+  } else {
+    b.bottom = b.top = b.z;
+  }
+  b.set(b.hits() + 1, b.kind());
+}
+
+namespace {
+// Information-weighted fusion of two blocks' means; the union of their spans.
+void fuse_into(Block& a, const Block& b) {
+  const float wa = 1.0f / a.variance, wb = 1.0f / b.variance, w = wa + wb;
+  a.x = (a.x * wa + b.x * wb) / w;
+  a.y = (a.y * wa + b.y * wb) / w;
+  a.z = (a.z * wa + b.z * wb) / w;
+  a.variance = 1.0f / w;
+  a.bottom = std::min(a.bottom, b.bottom);
+  a.top = std::max(a.top, b.top);
+  const bool vertical = a.kind() == kVertical || b.kind() == kVertical || a.top > a.bottom;
+  a.set(a.hits() + b.hits(), vertical ? kVertical : kHorizontal);
+  if (!vertical) a.bottom = a.top = a.z;
+}
+}  // namespace
+
+void MlsGrid::add_point(Cell& c, float px, float py, float pz, float variance) {
+  const float cs = static_cast<float>(opt_.cell_size_m);
+  int32_t prev = kNone;
+  int32_t bi = c.head;
+  while (bi != kNone) {
+    const Block& b = blocks_[static_cast<size_t>(bi)];
+    if (b.distance(pz) < cs || b.bottom > pz) break;
+    prev = bi;
+    bi = b.next;
+  }
+  if (bi == kNone || blocks_[static_cast<size_t>(bi)].distance(pz) >= cs) {
+    // A new horizontal patch, linked in height order before `bi`.
+    int32_t ni = new_block();
+    Block& nb = blocks_[static_cast<size_t>(ni)];
+    nb.x = px;
+    nb.y = py;
+    nb.z = nb.bottom = nb.top = pz;
+    nb.variance = variance;
+    nb.set(1, kHorizontal);
+    nb.next = bi;
+    if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
+    ++stats_.blocks_created;
+    return;
+  }
+  // Two blocks (less than 2·cell apart) that the point joins become one.
+  Block& b = blocks_[static_cast<size_t>(bi)];
+  while (b.next != kNone && blocks_[static_cast<size_t>(b.next)].distance(pz) < cs) {
+    int32_t other = b.next;
+    fuse_into(b, blocks_[static_cast<size_t>(other)]);
+    b.set(b.hits(), kVertical);
+    b.next = blocks_[static_cast<size_t>(other)].next;
+    free_block(other);
+    ++stats_.blocks_merged;
+  }
+  const bool was_horizontal = b.kind() == kHorizontal;
+  kalman(b, px, py, pz, variance);
+  if (was_horizontal && b.kind() == kVertical) ++stats_.became_vertical;
+}
+
+// ------------------------------------------------------------------------------------ restore, merge
+void MlsGrid::append_block(int64_t i, int64_t j, const Block& incoming) {
+  Cell& c = touch(i, j);
+  int32_t ni = new_block();
+  Block& nb = blocks_[static_cast<size_t>(ni)];
+  nb = incoming;
+  nb.next = kNone;
+  if (c.head == kNone) {
+    c.head = ni;
+    return;
+  }
+  int32_t bi = c.head;
+  while (blocks_[static_cast<size_t>(bi)].next != kNone) bi = blocks_[static_cast<size_t>(bi)].next;
+  blocks_[static_cast<size_t>(bi)].next = ni;
+}
+
+void MlsGrid::set_observed_mm(int64_t i, int64_t j, int16_t lo_mm, int16_t hi_mm) {
+  Cell& c = touch(i, j);
+  c.observed_lo_mm = std::min(c.observed_lo_mm, lo_mm);
+  c.observed_hi_mm = std::max(c.observed_hi_mm, hi_mm);
+}
+
+void MlsGrid::fuse_block(Cell& c, const Block& incoming) {
+  const float cs = static_cast<float>(opt_.cell_size_m);
+  auto gap = [](const Block& a, const Block& b) {
+    return std::max(0.0f, std::max(a.bottom - b.top, b.bottom - a.top));
+  };
+  int32_t prev = kNone, bi = c.head;
+  while (bi != kNone) {
+    const Block& b = blocks_[static_cast<size_t>(bi)];
+    if (gap(b, incoming) < cs || b.bottom > incoming.top) break;
+    prev = bi;
+    bi = b.next;
+  }
+  if (bi == kNone || gap(blocks_[static_cast<size_t>(bi)], incoming) >= cs) {
+    int32_t ni = new_block();
+    Block& nb = blocks_[static_cast<size_t>(ni)];
+    nb = incoming;
+    nb.next = bi;
+    if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
+    return;
+  }
+  Block& b = blocks_[static_cast<size_t>(bi)];
+  fuse_into(b, incoming);
+  while (b.next != kNone && gap(blocks_[static_cast<size_t>(b.next)], b) < cs) {
+    int32_t other = b.next;
+    fuse_into(b, blocks_[static_cast<size_t>(other)]);
+    b.next = blocks_[static_cast<size_t>(other)].next;
+    free_block(other);
+  }
+}
+
+void MlsGrid::merge(const MlsGrid& other) {
+  int64_t i0, j0, i1, j1;
+  if (!other.touched_range(i0, j0, i1, j1)) return;
+  for (int64_t j = j0; j <= j1; ++j) {
+    for (int64_t i = i0; i <= i1; ++i) {
+      const Cell* oc = other.cell(i, j);
+      if (!oc || (oc->head == kNone && !oc->observed())) continue;
+      if (oc->observed()) set_observed_mm(i, j, oc->observed_lo_mm, oc->observed_hi_mm);
+      for (int32_t b = oc->head; b != kNone; b = other.block(b).next) {
+        Block copy = other.block(b);
+        fuse_block(touch(i, j), copy);
+      }
+    }
+  }
+}
+
+// ------------------------------------------------------------------------------------ queries
+bool MlsGrid::traversable(int64_t i, int64_t j, const Block& b) const {
+  if (b.kind() != kHorizontal) return false;
+  int n = 0;
+  for (int dj = -1; dj <= 1; ++dj) {
+    for (int di = -1; di <= 1; ++di) {
+      if (!di && !dj) continue;
+      const Cell* c = cell(i + di, j + dj);
+      if (!c) continue;
+      for (int32_t k = c->head; k != kNone; k = block(k).next) {
+        const Block& nb = block(k);
+        if (nb.kind() == kHorizontal && std::fabs(nb.z - b.z) <= opt_.traversable_step_m) {
+          ++n;
+          break;
+        }
+      }
+    }
+  }
+  return n >= opt_.traversable_neighbours;
+}
+
+bool MlsGrid::ray_consistent(const Beam& beam) const {
+  const float* o = beam.origin;
+  const float* p = beam.point;
+  const double dx = static_cast<double>(p[0]) - o[0], dy = static_cast<double>(p[1]) - o[1],
+               dz = static_cast<double>(p[2]) - o[2];
+  const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
+  if (!(len > 0) || !std::isfinite(len)) return false;
+  const double back = len > opt_.boundary_epsilon_m ? 1.0 - opt_.boundary_epsilon_m / len : 1.0;
+  const double fox = (o[0] - opt_.origin_x_m) * inv_cell_, foy = (o[1] - opt_.origin_y_m) * inv_cell_;
+  const double fpx = fox + back * dx * inv_cell_, fpy = foy + back * dy * inv_cell_;
+  const int64_t ie = static_cast<int64_t>(std::floor(fpx)), je = static_cast<int64_t>(std::floor(fpy));
+  const float cs = static_cast<float>(opt_.cell_size_m);
+  const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
+  const double t_stop = 1.0 - carve_margin(beam.variance) / (back * len);
+  bool free_ok = true, end_ok = false;
+  traverse_cells(fox, foy, fpx, fpy, [&](int64_t i, int64_t j, double t0, double t1) {
+    const Cell* c = cell(i, j);
+    const bool end_cell = (i == ie && j == je);
+    if (!c) return true;
+    if (end_cell) {
+      for (int32_t k = c->head; k != kNone; k = block(k).next)
+        if (block(k).distance(pz) <= cs / 2) end_ok = true;
+    }
+    if (t0 >= t_stop) return true;
+    const float za = oz + static_cast<float>(t0) * seg_dz;
+    const float zc = oz + static_cast<float>(std::min(t1, t_stop)) * seg_dz;
+    const float zl = std::min(za, zc), zh = std::max(za, zc);
+    for (int32_t k = c->head; k != kNone; k = block(k).next) {
+      const Block& b = block(k);
+      if (end_cell && b.distance(pz) < cs) continue;
+      const bool occupied = b.kind() == kHorizontal ? (zl <= b.z && b.z <= zh)
+                                                    : (b.bottom <= zh && b.top >= zl);
+      if (occupied) {
+        free_ok = false;
+        return false;
+      }
+    }
+    return true;
+  });
+  return free_ok && end_ok;
+}
+
+}  // namespace tiltmap::mls

@@ -1,0 +1,159 @@
+// The multi-level surface grid (DESIGN §5): square cells over the floor, each holding its blocks
+// in height order.  A plain library: no bus, no files; the server and the benchmark drive it.
+//
+// Layout for speed: cells live in fixed-size tiles (kTileSide² cells, allocated on first touch so
+// memory follows the observed area and the map can grow past its initial extent), tiles in one
+// contiguous array found through a dense directory over the touched tile range; blocks live in one
+// pool, linked per cell by index (not pointer), recycled through a free list, so inserting a point
+// allocates nothing in the steady state.
+#pragma once
+#include <cmath>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace tiltmap::mls {
+
+constexpr int kTileBits = 5;
+constexpr int kTileSide = 1 << kTileBits;          // 32 cells
+constexpr int kTileCells = kTileSide * kTileSide;  // 1024 cells, 8 KiB
+constexpr int32_t kNone = -1;
+
+enum Kind : uint8_t { kHorizontal = 0, kVertical = 1 };
+
+// One block: what the beams hit above a cell.  32 bytes.
+struct Block {
+  float x, y, z;       // Kalman-filtered mean of the hits (m)
+  float variance;      // of the mean height (m²): Kalman over the hits' z variances
+  float bottom, top;   // span of the hits; bottom == top == z for a horizontal patch
+  int32_t next;        // next block up in the same cell (kNone: the highest)
+  uint32_t hits_kind;  // hit count << 1 | kind
+  uint32_t hits() const { return hits_kind >> 1; }
+  Kind kind() const { return static_cast<Kind>(hits_kind & 1u); }
+  void set(uint32_t hits, Kind kind) { hits_kind = (hits << 1) | kind; }
+  float height() const { return kind() == kVertical ? top - bottom : 0.0f; }
+  // The z DESIGN §8 exports: the top of a vertical block, the mean of a horizontal one.
+  float export_z() const { return kind() == kVertical ? top : z; }
+  // Vertical distance from z to the block (0 inside a vertical block's span).
+  float distance(float zz) const {
+    if (kind() == kHorizontal) return std::fabs(zz - this->z);
+    return zz < bottom ? bottom - zz : zz > top ? zz - top : 0.0f;
+  }
+};
+static_assert(sizeof(Block) == 32, "Block layout");
+
+// A cell: the first (lowest) block and the observed band (mm), the lowest and highest z a beam
+// passed through or ended in.  8 bytes.
+struct Cell {
+  int32_t head = kNone;
+  int16_t observed_lo_mm = INT16_MAX;  // > observed_hi_mm: never observed
+  int16_t observed_hi_mm = INT16_MIN;
+  bool observed() const { return observed_lo_mm <= observed_hi_mm; }
+};
+
+struct Options {
+  double cell_size_m = 0.05;      // CELL_SIZE
+  int32_t length_of_grid = 400;   // initial extent along x (cells)
+  int32_t width_of_grid = 400;    // along y
+  double origin_x_m = -8.0;       // world corner of cell (0, 0)
+  double origin_y_m = -7.0;
+  int32_t growth_cells = 2000;    // the map may grow this far beyond the initial extent (each side)
+  double max_abs_z_m = 30.0;      // points and origins beyond |z| are rejected
+  double max_range_m = 30.0;      // rays longer than this are rejected
+  double min_sigma_z_m = 0.002;     // floor of a hit's height uncertainty (beam width, angle)
+  double carve_margin_sigmas = 3.0;   // the carve stops max(cell/2, k·σ) short of the hit
+  double traversable_step_m = 0.10;   // Triebel: a neighbour patch within this height
+  int32_t traversable_neighbours = 5; // ... in at least this many of the 8 neighbours
+  // A point exactly on a cell boundary belongs to the cell on the sensor's side (the surface ends
+  // the free space there); the hit is moved this far back along the beam to find its cell.
+  double boundary_epsilon_m = 1e-4;
+};
+
+enum class Reject { kNone = 0, kNonFinite, kVariance, kBounds, kRange };
+const char* reject_name(Reject r);
+
+struct Stats {
+  int64_t points_in = 0, points_inserted = 0;
+  int64_t rejected_nonfinite = 0, rejected_variance = 0, rejected_bounds = 0, rejected_range = 0;
+  int64_t cells_traversed = 0;
+  int64_t blocks_created = 0, blocks_deleted = 0, blocks_cut = 0, blocks_split = 0;
+  int64_t blocks_merged = 0, became_vertical = 0;
+};
+
+// A beam for the ray-consistency measure (OctoMap's: end cell occupied at the hit, every traversed
+// cell free in the beam's height band).
+struct Beam {
+  float origin[3];
+  float point[3];
+  float variance;
+};
+
+class MlsGrid {
+ public:
+  explicit MlsGrid(const Options& options = Options());
+
+  const Options& options() const { return opt_; }
+  const Stats& stats() const { return stats_; }
+  void clear();
+
+  // Inserts one beam: carve o→p, then add p (DESIGN §5).  Bad input is counted and refused.
+  Reject insert(const float origin[3], const float point[3], float variance);
+
+  // Cell (i, j) of a world position (cells of the initial extent are 0..length-1).
+  int64_t cell_i(double x) const { return static_cast<int64_t>(std::floor((x - opt_.origin_x_m) * inv_cell_)); }
+  int64_t cell_j(double y) const { return static_cast<int64_t>(std::floor((y - opt_.origin_y_m) * inv_cell_)); }
+  bool in_bounds(int64_t i, int64_t j) const {
+    return i >= min_cell_i_ && i < max_cell_i_ && j >= min_cell_j_ && j < max_cell_j_;
+  }
+
+  // Read access.  nullptr where nothing was ever touched.
+  const Cell* cell(int64_t i, int64_t j) const;
+  const Block& block(int32_t index) const { return blocks_[static_cast<size_t>(index)]; }
+  // Range of touched cells (inclusive); false when the map is empty.
+  bool touched_range(int64_t& i0, int64_t& j0, int64_t& i1, int64_t& j1) const;
+  size_t block_count() const { return live_blocks_; }
+  size_t memory_bytes() const;
+  // Triebel et al.: at least `traversable_neighbours` of the 8 neighbours hold a horizontal patch
+  // within traversable_step_m of this horizontal block.
+  bool traversable(int64_t i, int64_t j, const Block& b) const;
+
+  // Restoring a map (checkpoint, MLS_LOAD, merge): blocks are given lowest first per cell.
+  void append_block(int64_t i, int64_t j, const Block& b);
+  void set_observed_mm(int64_t i, int64_t j, int16_t lo_mm, int16_t hi_mm);
+  // Map merge: every block of `other` joins this map by the point rules (fused with a block within
+  // a cell size, else inserted in order); observed bands are united.
+  void merge(const MlsGrid& other);
+
+  // The ray-consistency measure of one beam against the current map.
+  bool ray_consistent(const Beam& beam) const;
+
+  static int16_t to_mm_lo(double z);
+  static int16_t to_mm_hi(double z);
+
+ private:
+  Options opt_;
+  double inv_cell_;
+  int64_t min_cell_i_, max_cell_i_, min_cell_j_, max_cell_j_;
+  Stats stats_;
+  // Tiles: cells_[tile * kTileCells + local]; dir_ maps a tile coordinate to its tile or kNone.
+  std::vector<Cell> cells_;
+  std::vector<int32_t> dir_;
+  int64_t dir_ti0_ = 0, dir_tj0_ = 0, dir_ni_ = 0, dir_nj_ = 0;
+  int64_t touched_i0_ = 0, touched_j0_ = 0, touched_i1_ = -1, touched_j1_ = -1;
+  std::vector<Block> blocks_;
+  int32_t free_head_ = kNone;
+  size_t live_blocks_ = 0;
+
+  Cell& touch(int64_t i, int64_t j);
+  int32_t tile_of(int64_t ti, int64_t tj) const;
+  void grow_directory(int64_t ti, int64_t tj);
+  int32_t new_block();
+  void free_block(int32_t index);
+  void carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz);
+  void add_point(Cell& c, float px, float py, float pz, float variance);
+  void fuse_block(Cell& c, const Block& incoming);
+  static void kalman(Block& b, float px, float py, float pz, float variance);
+  float carve_margin(float variance) const;
+};
+
+}  // namespace tiltmap::mls
