@@ -137,3 +137,56 @@ def cloud_xyz(msg: point_cloud_t) -> np.ndarray:
 
 def cloud_origins(msg: point_cloud_t) -> np.ndarray:
     return np.asarray(msg.origins, dtype=np.float64).reshape(-1, 3)[np.asarray(msg.origin_index)]
+
+
+# ------------------------------------------------------------------ synthetic recorded sweeps
+PTU_RES = math.radians(46.2857 / 3600)      # PTU-46-17.5, rad per step
+PTU_VB = 1000 * PTU_RES                     # devsim's factory base speed and acceleration
+PTU_ACC = 8000 * PTU_RES
+
+
+def synth_sweep_events(scene, tilt_init_deg=-40.0, tilt_end_deg=-20.0, tilt_inc_deg=1.5,
+                       pan_deg=0.0, t_start_us=1_700_000_000_000_000, rest_scans=2, period=0.1):
+    """The messages a recorded sweep holds (LASER_SCAN, PTU_MOTION, PTU_STATE, ROBOT_POSE), made
+    without devsim: every reading ranged in the scene (scene.raycast) along the beam of the
+    scene module's own geometry, at the tilt of its own instant from the PTU driver's shared move
+    model.  Returns [(utime, channel, bytes)] in publication order."""
+    from tiltmap.ptu_driver.profile import AxisMove
+    from tiltmap.scene import beam_origin_and_direction
+
+    steps = np.arange(44, 726)
+    pan = math.radians(pan_deg)
+    v = math.radians(tilt_inc_deg) / period
+    t0 = t_start_us + int((rest_scans + 0.37) * period * 1e6)
+    move = AxisMove(t0 * 1e-6, math.radians(tilt_init_deg), math.radians(tilt_end_deg), v, PTU_VB, PTU_ACC)
+    n_scans = rest_scans * 2 + int(math.ceil(move.duration / period)) + 1
+    events = []
+    rx, ry, rth = scene.robot
+    for k in range(int(n_scans * period / 0.05) + 2):
+        t = t_start_us + k * 50_000
+        events.append((t, "PTU_STATE", make_state(t, pan, move.position(t * 1e-6),
+                                                  move.moving(t * 1e-6)).encode()))
+        if k % 2 == 0:
+            events.append((t + 10, "ROBOT_POSE", make_pose(t, rx, ry, rth).encode()))
+    events.append((t0 + 4000, "PTU_MOTION", make_motion(1, t0, 2, move.p0, move.target, v, PTU_VB, PTU_ACC,
+                                                        request_id=0).encode()))
+    for k in range(n_scans):
+        ts = t_start_us + k * int(period * 1e6) + 1234
+        ti = ts * 1e-6 + steps * period / 1024
+        tilt = np.array([move.position(x) for x in ti])
+        o, d = beam_origin_and_direction(pan, tilt, steps, scene.robot, scene.h0)
+        r = scene.raycast(o, d, None, 5.6)
+        mm = np.where(np.isfinite(r), np.round(r * 1000), 0).astype(int)
+        mm[(mm > 0) & (mm < 20)] = 0
+        msg = make_scan(k + 1, ts, mm, period)
+        events.append((msg.utime, "LASER_SCAN", msg.encode()))
+    events.sort(key=lambda e: e[0])
+    return events
+
+
+def write_lcmlog(path, events):
+    import lcm
+    log = lcm.EventLog(str(path), "w", overwrite=True)
+    for utime, channel, data in events:
+        log.write_event(utime, channel, data)
+    log.close()
