@@ -177,7 +177,7 @@ def office_sweep_points(tilt_inc_deg: float = 1.0):
     return scene, synthetic_sweep(scene, tilt_inc_deg=tilt_inc_deg)
 
 
-def make_log(path: Path = LOG, tilt_inc_deg: float = 1.5, nsnapshots: int = 3) -> Path:
+def make_log(path: Path = LOG, tilt_inc_deg: float = 0.5, nsnapshots: int = 3) -> Path:
     """A replayable log of one sweep of the office: ~4 s of messages (t = 0 .. 4 s)."""
     import lcm
     scene, scans = office_sweep_points(tilt_inc_deg)

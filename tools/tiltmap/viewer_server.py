@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import mimetypes
 import select
-import socket
 import struct
 import sys
 import threading
@@ -306,7 +305,7 @@ class ViewerServer:
     def _bus_loop(self) -> None:
         import lcm
         from .config import lcm_url
-        url = self.lcm_url or lcm_url()
+        url = with_receive_buffer(self.lcm_url or lcm_url())
         lc = lcm.LCM(url)
         for channel in self.translator.by_channel:
             sub = lc.subscribe(channel, lambda ch, data: self.dispatch(ch, data, int(time.time() * 1e6)))
@@ -463,6 +462,14 @@ class ViewerServer:
     @property
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}/"
+
+
+def with_receive_buffer(url: str, size: int = 4 << 20) -> str:
+    """Snapshots are megabytes of UDP fragments (DESIGN §2): a large socket buffer unless the URL
+    already sets one."""
+    if url.startswith("udpm://") and "recv_buf_size" not in url:
+        url += ("&" if "?" in url else "?") + f"recv_buf_size={size}"
+    return url
 
 
 def missing_libraries(viewer_dir: Path = VIEWER_DIR) -> list[str]:

@@ -15,9 +15,17 @@ def run(args) -> int:
         print("tiltmap view: the viewer's libraries are not installed (" + ", ".join(missing) +
               "): run tools/viewer/setup.sh (or make setup)", file=sys.stderr)
         return 2
-    if args.log and not __import__("pathlib").Path(args.log).is_file():
-        print(f"tiltmap view: {args.log}: no such file", file=sys.stderr)
-        return 2
+    if args.log:
+        from pathlib import Path
+
+        from .render import LCM_LOG_MAGIC
+        if not Path(args.log).is_file():
+            print(f"tiltmap view: {args.log}: no such file", file=sys.stderr)
+            return 2
+        with open(args.log, "rb") as f:
+            if f.read(4) != LCM_LOG_MAGIC:
+                print(f"tiltmap view: {args.log}: not an lcm log", file=sys.stderr)
+                return 2
     if args.speed <= 0:
         print("tiltmap view: --speed must be positive", file=sys.stderr)
         return 2
