@@ -72,18 +72,15 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   constexpr double kFlatEnough = 0.01;
   for (size_t k = 0; k < n; ++k) {
     const Block& b = blocks[k];
-    Moments full, half[4];  // half: +i, -i, +j, -j sides, each with the block itself
+    Moments full;
     full.add(own[k]);
-    for (auto& h : half) h.add(own[k]);
-    index.for_each_near(b.i, b.j, r, [&](int other, int di, int dj) {
-      if (other == static_cast<int>(k)) return;
+    auto neighbour = [&](int other) {
+      if (other == static_cast<int>(k)) return false;
       const Block& o = blocks[other];
-      if (o.vertical != b.vertical || !near_in_height(b, o, reach)) return;
-      full.add(own[other]);
-      if (di > 0) half[0].add(own[other]);
-      if (di < 0) half[1].add(own[other]);
-      if (dj > 0) half[2].add(own[other]);
-      if (dj < 0) half[3].add(own[other]);
+      return o.vertical == b.vertical && near_in_height(b, o, reach);
+    };
+    index.for_each_near(b.i, b.j, r, [&](int other, int, int) {
+      if (neighbour(other)) full.add(own[other]);
     });
     Eigen::Vector3d best;
     double best_flat = 1e9;
@@ -91,7 +88,17 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
     double flat;
     if (pca_normal(full, cand, flat)) { best = cand; best_flat = flat; }
     if (best_flat > kFlatEnough) {
-      // The half-neighbourhood must hold a fair share of the points to speak for the block.
+      // Maybe an edge: the +i, -i, +j and -j halves of the neighbourhood, each with the block.
+      Moments half[4];
+      for (auto& h : half) h.add(own[k]);
+      index.for_each_near(b.i, b.j, r, [&](int other, int di, int dj) {
+        if (!neighbour(other)) return;
+        if (di > 0) half[0].add(own[other]);
+        if (di < 0) half[1].add(own[other]);
+        if (dj > 0) half[2].add(own[other]);
+        if (dj < 0) half[3].add(own[other]);
+      });
+      // A half must hold a fair share of the blocks to speak for the block.
       for (auto& h : half) {
         if (h.blocks < std::max(4.0, 0.3 * full.blocks)) continue;
         if (pca_normal(h, cand, flat) && flat < best_flat) { best = cand; best_flat = flat; }

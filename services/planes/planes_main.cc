@@ -188,9 +188,9 @@ int run_offline(const tiltmap::Config& config, const tp::PlaneOptions& options) 
     m.encode(buf.data(), 0, int(buf.size()));
     std::ofstream(lcm_out, std::ios::binary).write(reinterpret_cast<const char*>(buf.data()), long(buf.size()));
   }
-  std::fprintf(stderr, "tiltmap-planes: %s (%s): %d blocks (%lld unusable), %d planes, %d left over, %lld candidates, %.1f ms\n",
+  std::fprintf(stderr, "tiltmap-planes: %s (%s): %d blocks (%lld unusable), %d planes, %d left over, %lld candidates, %.1f ms (normals %.1f)\n",
                in.c_str(), input.source.c_str(), input.body.nblocks, static_cast<long long>(bad), m.nplanes,
-               m.nleftover, static_cast<long long>(m.candidates), r.normals_ms + r.ransac_ms);
+               m.nleftover, static_cast<long long>(m.candidates), r.normals_ms + r.ransac_ms, r.normals_ms);
   for (const auto& p : m.planes)
     std::fprintf(stderr, "  plane %d %-7s n=(%+.3f %+.3f %+.3f) d=%+.3f m  %d blocks  rms %.1f mm\n", p.id,
                  tp::label_name(tp::Label(p.label)), p.normal[0], p.normal[1], p.normal[2],

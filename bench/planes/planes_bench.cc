@@ -1,0 +1,173 @@
+// Times plane extraction on one map: ours with the similar-normal test and with the original test,
+// and CGAL's Efficient RANSAC (planes only) on the block centres with the same normals.  Prints
+// one JSON object (timings, candidates, the planes of each method) for bench/planes/run.
+//
+//   tiltmap-planes-bench --config services/planes/planes.toml --input office.snap --repeat 15
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <iostream>
+#include <sstream>
+
+#include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
+#include <CGAL/Shape_detection/Efficient_RANSAC.h>
+
+#include "planes_io.h"
+
+namespace tp = tiltmap::planes;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+using Kernel = CGAL::Exact_predicates_inexact_constructions_kernel;
+using PointWithNormal = std::pair<Kernel::Point_3, Kernel::Vector_3>;
+using PwnVector = std::vector<PointWithNormal>;
+using Traits = CGAL::Shape_detection::Efficient_RANSAC_traits<Kernel, PwnVector,
+                                                              CGAL::First_of_pair_property_map<PointWithNormal>,
+                                                              CGAL::Second_of_pair_property_map<PointWithNormal>>;
+using EfficientRansac = CGAL::Shape_detection::Efficient_RANSAC<Traits>;
+using CgalPlane = CGAL::Shape_detection::Plane<Traits>;
+
+double ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0 : v[v.size() / 2];
+}
+
+std::string vec(const Eigen::Vector3d& v) {
+  std::ostringstream o;
+  o.precision(7);
+  o << "[" << v.x() << ", " << v.y() << ", " << v.z() << "]";
+  return o.str();
+}
+
+std::string plane_json(int id, const Eigen::Vector3d& point, const Eigen::Vector3d& normal, const std::vector<int>& inl,
+                       const char* label) {
+  std::ostringstream o;
+  o << "{\"id\": " << id << ", \"point\": " << vec(point) << ", \"normal\": " << vec(normal) << ", \"label\": \""
+    << label << "\", \"inliers\": [";
+  for (size_t k = 0; k < inl.size(); ++k) o << (k ? ", " : "") << inl[k];
+  o << "]}";
+  return o.str();
+}
+
+struct Run {
+  double ms_median = 0, ms_min = 0, normals_ms = 0;
+  int64_t candidates = 0;
+  std::string planes;
+};
+
+Run run_ours(const std::vector<tp::Block>& blocks, const tp::PlaneOptions& opt, int repeat) {
+  Run run;
+  std::vector<double> total, normals;
+  tp::PlaneResult r;
+  for (int k = 0; k < repeat; ++k) {
+    auto t0 = Clock::now();
+    r = tp::detect_planes(blocks, opt);
+    total.push_back(ms(t0, Clock::now()));
+    normals.push_back(r.normals_ms);
+  }
+  run.ms_median = median(total);
+  run.ms_min = *std::min_element(total.begin(), total.end());
+  run.normals_ms = median(normals);
+  run.candidates = r.candidates;
+  std::ostringstream o;
+  for (size_t k = 0; k < r.planes.size(); ++k)
+    o << (k ? ", " : "") << plane_json(r.planes[k].id, r.planes[k].point, r.planes[k].normal, r.planes[k].inliers,
+                                       tp::label_name(r.planes[k].label));
+  run.planes = "[" + o.str() + "]";
+  return run;
+}
+
+Run run_cgal(const std::vector<tp::Block>& blocks, const std::vector<Eigen::Vector3d>& normals,
+             const tp::PlaneOptions& opt, int repeat) {
+  Run run;
+  PwnVector points;
+  std::vector<int> index;  // CGAL point -> block
+  for (size_t k = 0; k < blocks.size(); ++k) {
+    if (normals[k].squaredNorm() < 0.5 || !std::isfinite(blocks[k].z)) continue;
+    Eigen::Vector3d c = blocks[k].centre();
+    points.emplace_back(Kernel::Point_3(c.x(), c.y(), c.z()), Kernel::Vector_3(normals[k].x(), normals[k].y(), normals[k].z()));
+    index.push_back(int(k));
+  }
+  EfficientRansac::Parameters params;
+  params.probability = 1.0 - opt.probability;
+  params.min_points = std::size_t(opt.min_inliers);
+  params.epsilon = opt.epsilon_m;
+  params.cluster_epsilon = 2.0 * opt.cell_size_m;  // blocks are one cell apart
+  params.normal_threshold = std::cos(opt.max_angle_rad);
+  std::vector<double> times;
+  std::string planes;
+  for (int k = 0; k < repeat; ++k) {
+    PwnVector input = points;
+    auto t0 = Clock::now();
+    EfficientRansac ransac;
+    ransac.set_input(input);
+    ransac.add_shape_factory<CgalPlane>();
+    ransac.preprocess();
+    ransac.detect(params);
+    times.push_back(ms(t0, Clock::now()));
+    std::ostringstream o;
+    int id = 0;
+    for (const auto& shape : ransac.shapes()) {
+      const CgalPlane* p = dynamic_cast<const CgalPlane*>(shape.get());
+      if (!p) continue;
+      Kernel::Plane_3 pl = *p;
+      Eigen::Vector3d n(pl.a(), pl.b(), pl.c());
+      double len = n.norm();
+      n /= len;
+      std::vector<int> inl;
+      Eigen::Vector3d bary = Eigen::Vector3d::Zero();
+      for (std::size_t q : p->indices_of_assigned_points()) {
+        inl.push_back(index[q]);
+        bary += blocks[index[q]].centre();
+      }
+      if (!inl.empty()) bary /= double(inl.size());
+      Eigen::Vector3d point = bary - n * (n.dot(bary) + pl.d() / len);
+      o << (id ? ", " : "") << plane_json(id, point, n, inl, "other");
+      ++id;
+    }
+    planes = "[" + o.str() + "]";
+  }
+  run.ms_median = median(times);
+  run.ms_min = *std::min_element(times.begin(), times.end());
+  run.planes = planes;
+  return run;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    tiltmap::Config config = tiltmap::Config::from_args(argc, argv);
+    tp::PlaneOptions opt = tp::options_from_config(config);
+    tp::MapInput input = tp::read_map_file(config.get_string("input", ""));
+    const int repeat = int(config.get_int("repeat", 15));
+    std::vector<tp::Block> blocks = tp::blocks_from_list(input.body);
+    if (input.body.cell_size_m > 0) opt.cell_size_m = input.body.cell_size_m;
+
+    std::vector<Eigen::Vector3d> normals;
+    std::vector<double> normal_times;
+    for (int k = 0; k < repeat; ++k) {
+      auto t0 = Clock::now();
+      normals = tp::block_normals(blocks, opt);
+      normal_times.push_back(ms(t0, Clock::now()));
+    }
+    Run similar = run_ours(blocks, opt, repeat);
+    tp::PlaneOptions original_opt = opt;
+    original_opt.similar_normal_test = false;
+    Run original = run_ours(blocks, original_opt, std::max(1, repeat / 3));
+    Run cgal = run_cgal(blocks, normals, opt, repeat);
+    std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f,\n", input.body.nblocks, median(normal_times));
+    for (auto [name, r] : {std::pair<const char*, Run*>{"similar", &similar}, {"original", &original}, {"cgal", &cgal}})
+      std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"candidates\": %lld, \"planes\": %s},\n", name, r->ms_median,
+                  r->ms_min, static_cast<long long>(r->candidates), r->planes.c_str());
+    std::printf(" \"repeat\": %d}\n", repeat);
+    return 0;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "tiltmap-planes-bench: %s\n", e.what());
+    return 2;
+  }
+}
