@@ -181,3 +181,42 @@ def test_render_command_on_a_log_and_on_blocks_csv(office, tmp_path):
     r = subprocess.run([str(REPO / "tiltmap"), "render", str(bad), "--out", str(out)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "neither" in r.stderr and "Traceback" not in r.stderr
+
+
+def _checkpoint_bytes(body, points=100, sweep=1):
+    """A checkpoint file as services/mls_map/checkpoint.h lays it out."""
+    import struct
+    import zlib
+    payload = zlib.compress(body.encode())
+    head = b"TMLSCKPT" + struct.pack("<IIQIIqq", 1, 48, len(payload), zlib.crc32(payload) & 0xFFFFFFFF,
+                                     len(body.encode()), points, sweep)
+    assert len(head) == 48
+    return head + payload
+
+
+def test_render_command_on_a_checkpoint_and_a_snapshot_file(office, tmp_path):
+    from tiltmap.snapshot import encode_snapshot
+    body, _ = office
+    ck = tmp_path / "checkpoint-3.mlsck"
+    ck.write_bytes(_checkpoint_bytes(body))
+    snap = tmp_path / "snap.bin"
+    snap.write_bytes(encode_snapshot(body).encode())
+    from tiltmap_lcm import mls_block_list_t
+    want = render_image(mls_block_list_t.decode(body.encode()))      # as float32 on the wire
+    for src in (ck, snap):
+        out = tmp_path / src.stem
+        r = subprocess.run([str(REPO / "tiltmap"), "render", str(src), "--out", str(out)],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert np.array_equal(read_png(out / "map.png"), want)
+    # a damaged checkpoint is refused with the reason
+    data = bytearray(ck.read_bytes())
+    data[60] ^= 0xFF
+    ck.write_bytes(bytes(data))
+    r = subprocess.run([str(REPO / "tiltmap"), "render", str(ck), "--out", str(tmp_path / "x")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "CRC" in r.stderr
+    ck.write_bytes(bytes(data[:100]))
+    r = subprocess.run([str(REPO / "tiltmap"), "render", str(ck), "--out", str(tmp_path / "x")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "truncated" in r.stderr

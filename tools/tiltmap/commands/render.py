@@ -11,6 +11,7 @@ import zlib
 from pathlib import Path
 
 LCM_LOG_MAGIC = bytes.fromhex("EDA1DA01")
+CHECKPOINT_MAGIC = b"TMLSCKPT"      # services/mls_map/checkpoint.h
 
 
 class InputError(ValueError):
@@ -52,7 +53,9 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
             raise InputError(f"{path}: last snapshot: {e}") from e
         match = [p for p in plane_msgs if p.snapshot_seq == snap.seq and p.nblocks == body.nblocks]
         return body, (match[-1] if match else None)
-    # a snapshot file, or a checkpoint (block list, raw or zlib)
+    if data[:8] == CHECKPOINT_MAGIC:
+        return read_checkpoint(path, data), None
+    # a snapshot file, or a bare block list (raw or zlib)
     for attempt in ("snapshot", "raw", "zlib"):
         try:
             if attempt == "snapshot":
@@ -63,6 +66,29 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
         except Exception:  # noqa: BLE001 - try the next form
             continue
     raise InputError(f"{path}: neither an lcm log, a snapshot, a checkpoint nor a blocks.csv")
+
+
+def read_checkpoint(path: Path, data: bytes):
+    """The map server's checkpoint file (format in services/mls_map/checkpoint.h): a 48-byte
+    little-endian header (magic, version 1, header bytes, payload bytes, CRC-32, raw bytes,
+    points, sweep id), then zlib(mls_block_list_t)."""
+    import struct
+
+    from tiltmap_lcm import mls_block_list_t
+    if len(data) < 48:
+        raise InputError(f"{path}: checkpoint truncated in its header")
+    version, header_bytes, payload_bytes, crc, raw_bytes = struct.unpack_from("<IIQII", data, 8)
+    if version != 1:
+        raise InputError(f"{path}: checkpoint version {version} (this reader knows 1)")
+    payload = data[header_bytes:header_bytes + payload_bytes]
+    if len(payload) != payload_bytes:
+        raise InputError(f"{path}: checkpoint truncated ({len(payload)} of {payload_bytes} payload bytes)")
+    if zlib.crc32(payload) & 0xFFFFFFFF != crc:
+        raise InputError(f"{path}: checkpoint CRC mismatch")
+    try:
+        return mls_block_list_t.decode(zlib.decompress(payload))
+    except Exception as e:  # noqa: BLE001 - any failure is a bad file
+        raise InputError(f"{path}: checkpoint body does not decode: {e}") from e
 
 
 def run(args) -> int:
