@@ -5,7 +5,7 @@ target_include_directories(mls_grid PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 add_library(mls_io STATIC block_list.cc checkpoint.cc)
 target_link_libraries(mls_io PUBLIC mls_grid tiltmap_common ZLIB::ZLIB)
 
-add_executable(tiltmap-mls-map mls_map_main.cc map_server.cc)
+add_executable(tiltmap-mls-map mls_map_main.cc map_server.cc replay.cc)
 target_link_libraries(tiltmap-mls-map PRIVATE mls_io tiltmap_common)
 
 tiltmap_add_test(mls_map_test ray_traversal_test.cc mls_grid_test.cc block_list_test.cc checkpoint_test.cc
