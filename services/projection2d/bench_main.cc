@@ -1,6 +1,8 @@
 // Benchmark driver: reads an mls_snapshot_t (lcm-encoded) from a file, projects it N times and
 // prints the figures bench/projection2d/run reports.
+#include <algorithm>
 #include <chrono>
+#include <cstdlib>
 #include <cstdio>
 #include <fstream>
 #include <iterator>
@@ -15,7 +17,7 @@ namespace tp = tiltmap::projection2d;
 
 int main(int argc, char** argv) {
   if (argc < 3) {
-    std::fprintf(stderr, "usage: tiltmap-projection2d-bench SNAPSHOT_FILE REPS [ROBOT_SIZE_M]\n");
+    std::fprintf(stderr, "usage: tiltmap-projection2d-bench SNAPSHOT_FILE REPS [ROBOT_SIZE_M [STEP_HEIGHT_M [NAV_GRID_OUT]]]\n");
     return 2;
   }
   std::ifstream f(argv[1], std::ios::binary);
@@ -29,6 +31,7 @@ int main(int argc, char** argv) {
   const int reps = std::max(1, std::atoi(argv[2]));
   tp::ProjectionParams p;
   if (argc > 3) p.robot_size_m = std::atof(argv[3]);
+  if (argc > 4) p.step_height_m = std::atof(argv[4]);
   tp::NavGrid g = tp::project(map, p);
   auto t0 = std::chrono::steady_clock::now();
   for (int r = 0; r < reps; ++r) tp::project_into(map, p, g);
@@ -38,6 +41,11 @@ int main(int argc, char** argv) {
   double ms = std::chrono::duration<double, std::milli>(t1 - t0).count() / reps;
   double encode_ms = std::chrono::duration<double, std::milli>(t2 - t1).count();
   auto raw = tp::serialize_grid(tp::to_occupancy_grid(g));
+  if (argc > 5) {  // the message itself, lcm-encoded, for offline checks
+    std::vector<uint8_t> out(static_cast<size_t>(msg.getEncodedSize()));
+    msg.encode(out.data(), 0, static_cast<int>(out.size()));
+    std::ofstream(argv[5], std::ios::binary).write(reinterpret_cast<const char*>(out.data()), out.size());
+  }
   std::printf("cells %d x %d blocks %d\n", g.width, g.height, map.nblocks);
   std::printf("ms_per_grid %.4f\n", ms);
   std::printf("encode_ms %.3f\n", encode_ms);

@@ -15,6 +15,79 @@ bool map_has_traversable_flags(const tiltmap_lcm::mls_block_list_t& m) {
   return false;
 }
 
+constexpr int8_t kUntraversableMark = 4;  // a support without the TRAVERSABLE flag (pass 1 -> 3)
+constexpr int8_t kGrazingMark = 5;        // no support, beams down to the floor band (pass 3 -> 4)
+
+// Pass 4: the gaps between scan lines.  Far from the sensor the lines of one sweep lie several
+// cells apart on the floor and on a table top.  A grazing cell (beams down to the floor band, no
+// hit) is free only between floor-level supports at most scan_gap cells away on both sides along
+// a row or a column (else it is unknown: the shadow behind a drop edge looks the same); a free cell
+// between obstacles at most scan_gap cells away on both sides is an obstacle (a table top seen as
+// lines; a robot cannot pass such a gap anyway).
+void close_scan_gaps(NavGrid& g, const ProjectionParams& p, float support_max, float deep, int x_lo, int x_hi,
+                     int y_lo, int y_hi) {
+  const int W = g.width, G = std::max(0, p.scan_gap_cells);
+  const int nx = x_hi - x_lo + 1, ny = y_hi - y_lo + 1;
+  const size_t n = static_cast<size_t>(nx) * ny;
+  int8_t* cls = g.classes.data();
+  const float* fz = g.floor_z.data();
+  // Per bbox cell: bit0 floor-level support, bit1 obstacle (before any change); distances in rows
+  // to the nearest such cell below (capped).
+  std::vector<uint8_t> bits(n), below_f(n), below_o(n);
+  constexpr int kFar = 1 << 20;
+  std::vector<int> last_f(nx, -kFar), last_o(nx, -kFar);
+  for (int y = y_lo; y <= y_hi; ++y) {
+    for (int x = x_lo; x <= x_hi; ++x) {
+      const int64_t k = static_cast<int64_t>(y) * W + x;
+      const size_t b = static_cast<size_t>(y - y_lo) * nx + (x - x_lo);
+      const bool f = fz[k] >= deep && fz[k] <= support_max, o = cls[k] == kObstacle;
+      bits[b] = static_cast<uint8_t>(f | (o << 1));
+      below_f[b] = static_cast<uint8_t>(std::min(255, y - last_f[x - x_lo]));
+      below_o[b] = static_cast<uint8_t>(std::min(255, y - last_o[x - x_lo]));
+      if (f) last_f[x - x_lo] = y;
+      if (o) last_o[x - x_lo] = y;
+    }
+  }
+  std::vector<int> next_f(nx, kFar), next_o(nx, kFar), left_f(nx), left_o(nx), right_f(nx), right_o(nx);
+  for (int y = y_hi; y >= y_lo; --y) {
+    const uint8_t* rb = bits.data() + static_cast<size_t>(y - y_lo) * nx;
+    int lf = -kFar, lo = -kFar;
+    for (int i = 0; i < nx; ++i) {
+      left_f[i] = i - lf;
+      left_o[i] = i - lo;
+      if (rb[i] & 1) lf = i;
+      if (rb[i] & 2) lo = i;
+    }
+    int rf = kFar, ro = kFar;
+    for (int i = nx - 1; i >= 0; --i) {
+      right_f[i] = rf - i;
+      right_o[i] = ro - i;
+      if (rb[i] & 1) rf = i;
+      if (rb[i] & 2) ro = i;
+    }
+    int8_t* out = cls + static_cast<int64_t>(y) * W + x_lo;
+    const size_t row0 = static_cast<size_t>(y - y_lo) * nx;
+    for (int i = 0; i < nx; ++i) {
+      int8_t c = out[i];
+      if (c == kGrazingMark) {
+        const bool across = left_f[i] <= G && right_f[i] <= G;
+        const bool along = below_f[row0 + i] <= G && next_f[i] - y <= G;
+        c = (across || along) ? kFree : kUnknown;
+      }
+      if (c == kFree && G > 0) {
+        const bool across = left_o[i] <= G && right_o[i] <= G;
+        const bool along = below_o[row0 + i] <= G && next_o[i] - y <= G;
+        if (across || along) c = kObstacle;
+      }
+      out[i] = c;
+    }
+    for (int i = 0; i < nx; ++i) {
+      if (rb[i] & 1) next_f[i] = y;
+      if (rb[i] & 2) next_o[i] = y;
+    }
+  }
+}
+
 }  // namespace
 
 const char* class_name(int8_t c) {
@@ -67,7 +140,6 @@ void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams
   const float support_max = z0 + step, deep = z0 - step;
 
   // Pass 1 over blocks: the support of each cell (classes[] marks an untraversable support).
-  constexpr int8_t kUntraversableMark = 4;
   auto cell_of = [&](size_t b, int64_t& k) {
     const int64_t ci = static_cast<int64_t>(m.cell_i[b]) - m.min_i, cj = static_cast<int64_t>(m.cell_j[b]) - m.min_j;
     if (ci < 0 || cj < 0 || ci >= m.ni || cj >= m.nj || !std::isfinite(m.z[b]) || !std::isfinite(m.height[b]) ||
@@ -155,9 +227,15 @@ void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams
       // No support: a beam below the floor is a hole; one down to the floor band without a hit
       // is a grazing floor between scan lines; otherwise the floor was not seen.
       const float lo = seen[x];
-      const int8_t no_floor = lo < deep ? kNegative : (lo <= support_max ? kFree : kUnknown);
-      const int8_t c = c0 == kObstacle ? kObstacle : (s == s ? on_floor : no_floor);
-      out[x] = c;
+      const int8_t no_floor = lo < deep ? kNegative : (lo <= support_max ? kGrazingMark : kUnknown);
+      out[x] = c0 == kObstacle ? kObstacle : (s == s ? on_floor : no_floor);
+    }
+  }
+  if (y_lo <= y_hi && x_lo <= x_hi) close_scan_gaps(g, p, support_max, deep, x_lo, x_hi, y_lo, y_hi);
+  for (int y = y_lo; y <= y_hi; ++y) {
+    const int8_t* out = cls + static_cast<int64_t>(y) * W;
+    for (int x = x_lo; x <= x_hi; ++x) {
+      const int8_t c = out[x];
       n_free += c == kFree;
       n_obstacle += c == kObstacle;
       n_negative += c == kNegative;

@@ -14,8 +14,11 @@
 //     went), or when a 4-neighbour's support is more than step_height above s (a drop edge).
 //  4. FREE when s exists (and is traversable, if the map's TRAVERSABLE flags are used), or when
 //     there is no support but the beams came down to the floor band (observed_z_min <= z0 +
-//     step_height) without a hit: a grazing floor between two scan lines.
+//     step_height) without a hit: a grazing floor between two scan lines (see 6).
 //  5. UNKNOWN otherwise: never observed, or observed only above the band's bottom.
+//  6. Gaps between scan lines (at most scan_gap cells): a grazing cell is free only between floor
+//     supports on both sides, and a free cell between obstacles on both sides is an obstacle (a
+//     table top seen as lines).
 #pragma once
 #include <array>
 #include <cstdint>
@@ -41,6 +44,7 @@ struct ProjectionParams {
   double step_height_m = 0.10;  // highest step the robot climbs; the band starts here (step_height)
   double floor_z_m = 0.0;       // nominal floor height of the world frame (floor_z)
   TraversableRule traversable = TraversableRule::kIgnore;
+  int scan_gap_cells = 4;       // widest gap between a sweep's scan lines that is bridged (scan_gap)
 };
 
 struct NavGrid {
