@@ -53,8 +53,8 @@ def test_map_png_shows_vertical_red_and_horizontal_blue(office, tmp_path):
     pic = img[:700]
     nred, nblue = reds(pic).sum(), blues(pic).sum()
     # walls (vertical) and floor (horizontal) both cover a good share of the picture
-    assert nred > 20_000, nred
-    assert nblue > 40_000, nblue
+    assert nred > 8_000, nred
+    assert nblue > 50_000, nblue
     white = (pic == 255).all(axis=2).sum()
     assert white < 0.92 * pic.shape[0] * pic.shape[1]
     # the legend strip names both kinds with swatches of the kind colours
@@ -97,13 +97,13 @@ def _blocks(spec, cell=0.05):
 def test_nearer_blocks_hide_farther_ones():
     # a floor patch of 10 x 10 cells; the camera looks from -x, -y (azimuth -125°)
     floor = [(i, j, 0.0, 0.0, 0) for i in range(10) for j in range(10)]
-    alone = blues(render_image(_blocks(floor), title=""))
+    alone = blues(render_image(_blocks(floor), title="", cutaway=False))
     # a 1 m tall wall of cells on the camera's side of the patch hides part of it...
     wall_front = [(i, -1, 1.0, 1.0, 1) for i in range(10)]
-    front = render_image(_blocks(floor + wall_front), title="")
+    front = render_image(_blocks(floor + wall_front), title="", cutaway=False)
     # ...the same wall behind the patch hides none of it
     wall_back = [(i, 10, 1.0, 1.0, 1) for i in range(10)]
-    back = render_image(_blocks(floor + wall_back), title="")
+    back = render_image(_blocks(floor + wall_back), title="", cutaway=False)
     # compare in the frame of the floor: both fits share the floor's x extent but rescale, so
     # count the floor's share of the drawn pixels instead of pixel positions
     def floor_share(img):
@@ -113,6 +113,31 @@ def test_nearer_blocks_hide_farther_ones():
     assert alone.sum() > 0
     assert reds(back[:700]).sum() > 0 and reds(front[:700]).sum() > 0
     assert floor_share(front) < floor_share(back) - 0.1, (floor_share(front), floor_share(back))
+
+
+def test_cutaway_makes_the_near_walls_see_through(office):
+    body, _ = office
+    opaque = render_image(body, cutaway=False)[:700]
+    cut = render_image(body)[:700]
+    # the near walls no longer hide the floor: more of it shows, and less wall red
+    assert blues(cut).sum() > blues(opaque).sum() + 3000
+    assert reds(cut).sum() < 0.6 * reds(opaque).sum()
+    # what they hid shows through them: floor blue blended with wall red (purple), and pale red
+    # over the white background
+    r, g, b = (cut[..., k].astype(int) for k in range(3))
+    purple = (b > 120) & (r > 60) & (r > g + 8)          # blue has r < g
+    pale = (r > 200) & (g > 150) & (g < 230) & (np.abs(g - b) < 25) & (r - g > 25)
+    assert purple.sum() > 1000 and pale.sum() > 3000, (purple.sum(), pale.sum())
+    # an inner obstacle (floor in front of it) stays opaque: the box at (4.4, 1.4), 0.4 m tall
+    from tiltmap.render import near_side_walls, view_basis
+    c = vs.columns(body)
+    ghost = near_side_walls(BlockColumns.of(body),
+                            view_basis(-125, 50)[0])
+    box = (c["kind"] == 1) & (np.abs(c["x"] - 4.4) < 0.25) & (np.abs(c["y"] - 1.4) < 0.25)
+    south = (c["kind"] == 1) & (c["y"] < 0.03) & (c["x"] > 2.5) & (c["x"] < 7.5)
+    assert box.sum() > 5 and south.sum() > 20
+    assert not ghost[box].any()
+    assert ghost[south].mean() > 0.9
 
 
 def test_big_map_renders_in_seconds():

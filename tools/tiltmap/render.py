@@ -167,7 +167,7 @@ def _faces(cols: BlockColumns, forward: np.ndarray, thin: float):
 def render_image(body, color_by: str = "kind", plane_of_block=None, planes=None,
                  size: tuple[int, int] = (1000, 700), azimuth_deg: float = -125.0,
                  elevation_deg: float = 50.0, clip_z: float | None = None,
-                 thin: float | None = None, title: str | None = None) -> np.ndarray:
+                 thin: float | None = None, title: str | None = None, cutaway: bool = True) -> np.ndarray:
     """The picture as an (H, W, 3) uint8 array (legend strip included).  See render_map."""
     cols = BlockColumns.of(body)
     if color_by not in ("kind", "plane"):
@@ -208,16 +208,47 @@ def render_image(body, color_by: str = "kind", plane_of_block=None, planes=None,
     if len(idx):
         sub = BlockColumns(cols.cell_size, cols.origin, cols.i[idx], cols.j[idx], cols.x[idx], cols.y[idx],
                            cols.z[idx], cols.height[idx], cols.kind[idx])
+        ghost = near_side_walls(sub, view_basis(azimuth_deg, elevation_deg)[0]) if cutaway else None
         _draw(canvas, sub, base[idx], azimuth_deg, elevation_deg,
-              thin if thin is not None else cols.cell_size * 0.2)
+              thin if thin is not None else cols.cell_size * 0.2, ghost)
     text = title if title is not None else (
         f"{cols.n} blocks, cell {cols.cell_size * 1000:.0f} mm" + (", by plane" if color_by == "plane" else ""))
     draw_text(canvas, 8, 8, text, (0, 0, 0), 2)
     return add_legend(canvas, legend)
 
 
+def near_side_walls(cols: BlockColumns, forward: np.ndarray, reach: float = 1.0,
+                    floor_band: float = 0.3) -> np.ndarray:
+    """Vertical blocks with no floor patch between them and the camera (within `reach` m along the
+    camera's ground direction): the room's walls on the camera's side, which would hide the room.
+    They are drawn see-through (a cutaway), walls inside the room stay opaque."""
+    out = np.zeros(cols.n, bool)
+    vertical = np.flatnonzero(cols.kind == 1)
+    floor = (cols.kind == 0) & (np.abs(cols.z) < floor_band)
+    if not len(vertical) or not floor.any():
+        return out
+    towards = -np.asarray(forward[:2], float)
+    norm = np.linalg.norm(towards)
+    if norm < 1e-6:             # looking straight down: nothing is in front of anything
+        return out
+    towards /= norm
+    i0, j0 = cols.i.min() - 1, cols.j.min() - 1
+    ni, nj = cols.i.max() - i0 + 2, cols.j.max() - j0 + 2
+    raster = np.zeros((ni, nj), bool)
+    raster[cols.i[floor] - i0, cols.j[floor] - j0] = True
+    steps = np.arange(1, int(np.ceil(reach / cols.cell_size)) + 1)
+    ci = cols.i[vertical][:, None] + np.rint(steps[None, :] * towards[0]).astype(np.int64) - i0
+    cj = cols.j[vertical][:, None] + np.rint(steps[None, :] * towards[1]).astype(np.int64) - j0
+    inside = (ci >= 0) & (ci < ni) & (cj >= 0) & (cj < nj)
+    seen = np.zeros(ci.shape, bool)
+    seen[inside] = raster[ci[inside], cj[inside]]
+    out[vertical] = ~seen.any(axis=1)
+    return out
+
+
 def _draw(canvas: np.ndarray, cols: BlockColumns, base: np.ndarray, az: float, el: float,
-          thin: float, margin: int = 30, chunk: int = 3_000_000) -> None:
+          thin: float, ghost: np.ndarray | None = None, ghost_alpha: float = 0.3,
+          margin: int = 30, chunk: int = 3_000_000) -> None:
     height, width = canvas.shape[:2]
     forward, right, up = view_basis(az, el)
     p0, e1, e2, orient, block = _faces(cols, forward, thin)
@@ -236,45 +267,57 @@ def _draw(canvas: np.ndarray, cols: BlockColumns, base: np.ndarray, az: float, e
     n1 = np.ceil(len1 / SAMPLE_PX).astype(np.int64) + 1
     n2 = np.ceil(len2 / SAMPLE_PX).astype(np.int64) + 1
     colour = (base[block] * SHADE[orient][:, None]).astype(np.float32)
-    zbuf = np.full(height * width, np.inf, np.float32)
-    cbuf = np.zeros((height * width, 3), np.float32)
-    counts = n1 * n2
-    # faces in batches of about `chunk` samples (bounded memory for big maps)
-    ends = np.cumsum(counts)
-    start = 0
-    while start < len(counts):
-        stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + chunk, side="right"))
-        stop = max(stop, start + 1)
-        f = np.arange(start, stop)
-        cnt = counts[f]
-        face = np.repeat(f, cnt)
-        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-        k = np.arange(len(face)) - first
-        a = (k % n1[face]) / (n1[face] - 1)
-        b = (k // n1[face]) / (n2[face] - 1)
-        px = s0[face, 0] + a * s1[face, 0] + b * s2[face, 0]
-        py = s0[face, 1] + a * s1[face, 1] + b * s2[face, 1]
-        depth = (d0[face] + a * d1[face] + b * d2[face]).astype(np.float32)
-        xi, yi = px.astype(np.int64), py.astype(np.int64)
-        ok = (xi >= 0) & (xi < width) & (yi >= 0) & (yi < height)
-        # darker edges (about a pixel wide) on faces large enough to show them
-        l1, l2 = len1[face], len2[face]
-        edge = (((a * l1 < 1.0) | ((1 - a) * l1 < 1.0)) & (l1 > 4)) | \
-               (((b * l2 < 1.0) | ((1 - b) * l2 < 1.0)) & (l2 > 4))
-        pix = (yi * width + xi)[ok]
-        depth, face, edge = depth[ok], face[ok], edge[ok]
-        order = np.lexsort((depth, pix))
-        pix, depth, face, edge = pix[order], depth[order], face[order], edge[order]
-        nearest = np.r_[True, pix[1:] != pix[:-1]]
-        pix, depth, face, edge = pix[nearest], depth[nearest], face[nearest], edge[nearest]
-        closer = depth < zbuf[pix]
-        pix, face, edge = pix[closer], face[closer], edge[closer]
-        zbuf[pix] = depth[closer]
-        cbuf[pix] = colour[face] * np.where(edge, EDGE_SHADE, 1.0)[:, None]
-        start = stop
-    drawn = np.isfinite(zbuf)
+
+    def zbuffer(faces: np.ndarray):
+        """Nearest sample per pixel of the given faces: (depth, colour) buffers."""
+        zbuf = np.full(height * width, np.inf, np.float32)
+        cbuf = np.zeros((height * width, 3), np.float32)
+        counts = n1[faces] * n2[faces]
+        ends = np.cumsum(counts)
+        start = 0
+        # faces in batches of about `chunk` samples (bounded memory for big maps)
+        while start < len(faces):
+            stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + chunk, side="right"))
+            stop = max(stop, start + 1)
+            f = faces[start:stop]
+            cnt = counts[start:stop]
+            face = np.repeat(f, cnt)
+            first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+            k = np.arange(len(face)) - first
+            a = (k % n1[face]) / (n1[face] - 1)
+            b = (k // n1[face]) / (n2[face] - 1)
+            px = s0[face, 0] + a * s1[face, 0] + b * s2[face, 0]
+            py = s0[face, 1] + a * s1[face, 1] + b * s2[face, 1]
+            depth = (d0[face] + a * d1[face] + b * d2[face]).astype(np.float32)
+            xi, yi = px.astype(np.int64), py.astype(np.int64)
+            ok = (xi >= 0) & (xi < width) & (yi >= 0) & (yi < height)
+            # darker edges (about a pixel wide) on faces large enough to show them
+            l1, l2 = len1[face], len2[face]
+            edge = (((a * l1 < 1.0) | ((1 - a) * l1 < 1.0)) & (l1 > 4)) | \
+                   (((b * l2 < 1.0) | ((1 - b) * l2 < 1.0)) & (l2 > 4))
+            pix = (yi * width + xi)[ok]
+            depth, face, edge = depth[ok], face[ok], edge[ok]
+            order = np.lexsort((depth, pix))
+            pix, depth, face, edge = pix[order], depth[order], face[order], edge[order]
+            nearest = np.r_[True, pix[1:] != pix[:-1]]
+            pix, depth, face, edge = pix[nearest], depth[nearest], face[nearest], edge[nearest]
+            closer = depth < zbuf[pix]
+            pix, face, edge = pix[closer], face[closer], edge[closer]
+            zbuf[pix] = depth[closer]
+            cbuf[pix] = colour[face] * np.where(edge, EDGE_SHADE, 1.0)[:, None]
+            start = stop
+        return zbuf, cbuf
+
+    ghost_face = np.zeros(len(block), bool) if ghost is None else ghost[block]
+    zbuf, cbuf = zbuffer(np.flatnonzero(~ghost_face))
     flat = canvas.reshape(-1, 3)
+    drawn = np.isfinite(zbuf)
     flat[drawn] = np.clip(cbuf[drawn], 0, 255).astype(np.uint8)
+    if ghost_face.any():
+        gz, gc = zbuffer(np.flatnonzero(ghost_face))
+        over = np.isfinite(gz) & (gz < zbuf)
+        mixed = ghost_alpha * gc[over] + (1 - ghost_alpha) * flat[over].astype(np.float32)
+        flat[over] = np.clip(mixed, 0, 255).astype(np.uint8)
 
 
 def render_map(body, path: str | Path, color_by: str = "kind", plane_of_block=None, planes=None,
@@ -286,7 +329,8 @@ def render_map(body, path: str | Path, color_by: str = "kind", plane_of_block=No
     plane_of_block — one id per block, −1 none — or from the planes' inlier_block lists; planes —
     plane_list_t, plane_t objects or planes.json dicts — give the legend's labels).
     options: size=(w, h), azimuth_deg, elevation_deg, clip_z (m; hide blocks starting above it,
-    e.g. a ceiling), thin (m, slab thickness of horizontal patches), title."""
+    e.g. a ceiling), thin (m, slab thickness of horizontal patches), title, cutaway (default True:
+    the walls on the camera's side, with no floor between them and the camera, are see-through)."""
     image = render_image(body, color_by, plane_of_block, planes, **options)
     path = Path(path)
     write_png(path, image)
