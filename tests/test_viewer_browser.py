@@ -3,7 +3,9 @@ loaded in headless Chromium, a screenshot judged by its pixels (blocks in both c
 grid), a click on a block, the colour-by-plane toggle and a stale service greyed."""
 from __future__ import annotations
 
+import os
 import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,11 +27,16 @@ from tiltmap_lcm import mls_snapshot_t, plane_list_t  # noqa: E402
 LOG = REPO / "tests" / "data" / "viewer_office.lcmlog"
 PANEL_W = 340        # the panel's width at the left; the map is judged right of it
 
-pytestmark = [
-    pytest.mark.skipif(headless.find_chromium() is None, reason="needs Debian's chromium"),
-    pytest.mark.skipif(not (REPO / "tools/viewer/node_modules/three/build/three.module.js").is_file(),
-                       reason="needs tools/viewer/setup.sh (make setup)"),
-]
+# Without chromium (make setup installs it) the test is skipped on a developer's machine, never in CI.
+pytestmark = pytest.mark.skipif(headless.find_chromium() is None and not os.environ.get("CI"),
+                                reason="needs Debian's chromium (make setup)")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def viewer_libraries():
+    """three.js in tools/viewer/node_modules: setup.sh is idempotent and quick when it is there."""
+    r = subprocess.run([str(REPO / "tools/viewer/setup.sh")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, "tools/viewer/setup.sh failed: " + r.stderr[-2000:]
 
 
 def classify(img):
