@@ -101,6 +101,12 @@ def test_replayed_log_renders_blocks_in_both_colours_and_the_grid(bus, browser, 
     assert "sweep 1: done" in text and f"{final.nblocks} blocks" in text and "4 planes" in text
     rows = browser.evaluate("[...document.querySelectorAll('#services tbody tr')].map(r => r.className + ':' + r.cells[1].textContent)")
     assert sorted(rows) == [":ready"] * 6
+    # the robot where the log put it, the laser at the sweep's last tilt (15°), drawn in magenta
+    pose_tilt = browser.evaluate("[tiltmapViewer.pose.x, tiltmapViewer.pose.y, tiltmapViewer.ptu.tilt]")
+    assert pose_tilt == pytest.approx([2.0, 3.0, np.radians(15.0)], abs=1e-6)
+    r, g, b = (shot[:, PANEL_W:, k].astype(int) for k in range(3))
+    magenta = (r > 180) & (g < 90) & (b > 100) & (b < 180)
+    assert magenta.sum() > 30, magenta.sum()
     errors = [m for m in browser.console if "exception" in m or "Error" in m]
     assert not errors, errors
 

@@ -233,6 +233,7 @@ head.position.z = H0;
 robot.add(head);
 const beam = new THREE.ArrowHelper(new THREE.Vector3(1, 0, 0), new THREE.Vector3(0, 0, 0), 1.0, 0xe0218a, 0.15, 0.08);
 head.add(beam);
+robot.visible = false;        // until a ROBOT_POSE arrives: no guessing where it is
 scene.add(robot);
 let pose = { x: 0, y: 0, theta: 0 }, ptu = { pan: 0, tilt: 0 };
 function placeRobot() {
@@ -356,8 +357,8 @@ function onFrame(data) {
         break;
       case 'heartbeat': state.heartbeats.set(m.name, m); updateServices(); break;
       case 'sweep': updateSweep(m); break;
-      case 'pose': pose = m; placeRobot(); requestRender(); break;
-      case 'ptu': ptu = m; placeRobot(); requestRender(); break;
+      case 'pose': pose = state.pose = m; robot.visible = true; placeRobot(); requestRender(); break;
+      case 'ptu': ptu = state.ptu = m; placeRobot(); requestRender(); break;
     }
     return;
   }
