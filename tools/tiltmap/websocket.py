@@ -8,6 +8,7 @@ import hashlib
 import os
 import socket
 import struct
+import threading
 
 GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 OP_CONT, OP_TEXT, OP_BINARY, OP_CLOSE, OP_PING, OP_PONG = 0x0, 0x1, 0x2, 0x8, 0x9, 0xA
@@ -103,12 +104,15 @@ class Connection:
         self.sock = sock
         self.is_server = is_server
         self.closed = False
+        self._send_lock = threading.Lock()   # a pong from the reader must not split a data frame
 
     def send(self, opcode: int, payload: bytes) -> None:
         if self.closed:
             raise ConnectionClosed("connection closed")
+        frame = encode_frame(opcode, payload, mask=not self.is_server)
         try:
-            self.sock.sendall(encode_frame(opcode, payload, mask=not self.is_server))
+            with self._send_lock:
+                self.sock.sendall(frame)
         except OSError as e:
             self.closed = True
             raise ConnectionClosed(str(e)) from e
@@ -125,8 +129,13 @@ class Connection:
     def close(self, code: int = 1000, reason: str = "") -> None:
         if not self.closed:
             try:
-                self.sock.sendall(encode_frame(OP_CLOSE, struct.pack(">H", code) + reason.encode()[:120],
-                                               mask=not self.is_server))
+                frame = encode_frame(OP_CLOSE, struct.pack(">H", code) + reason.encode()[:120],
+                                     mask=not self.is_server)
+                if self._send_lock.acquire(timeout=1.0):
+                    try:
+                        self.sock.sendall(frame)
+                    finally:
+                        self._send_lock.release()
             except OSError:
                 pass
             self.closed = True
@@ -151,7 +160,8 @@ class Connection:
                 code = struct.unpack(">H", payload[:2])[0] if len(payload) >= 2 else 1005
                 if not self.closed:
                     try:
-                        self.sock.sendall(encode_frame(OP_CLOSE, payload[:2], mask=not self.is_server))
+                        with self._send_lock:
+                            self.sock.sendall(encode_frame(OP_CLOSE, payload[:2], mask=not self.is_server))
                     except OSError:
                         pass
                 self.closed = True
