@@ -48,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     reason = "signal"
     while not stop.is_set():
-        if until_seen.is_set():
-            pass  # Recorder.stop() drains the socket first
+        if until_seen.is_set():  # Recorder.stop() drains the logger's socket first
             reason = f"message on {args.until}"
             break
         if args.duration is not None and time.monotonic() - t0 >= args.duration:
