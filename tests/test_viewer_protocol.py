@@ -139,6 +139,25 @@ def test_bad_messages_are_value_errors_not_crashes(log_messages):
     assert tr.translate("SOMETHING_ELSE", b"xx", 0) is None
 
 
+def test_region_snapshots_for_other_requests_do_not_replace_the_map():
+    pts = np.array([[x, y, 0.0] for x in np.arange(0.01, 2.0, 0.05) for y in np.arange(0.01, 2.0, 0.05)])
+    whole = vs.blocks_from_points(pts)
+    region = vs.blocks_from_points(pts[(pts[:, 0] < 1.0) & (pts[:, 1] < 1.0)])
+    tr = Translator()
+
+    def snap(body, request_id, seq):
+        env = mls_snapshot_t()
+        env.seq, env.request_id = seq, request_id
+        return encode_snapshot(body, env).encode()
+
+    assert tr.translate("MLS_SNAPSHOT", snap(whole, 0, 1), 0)[0] == "snapshot"
+    assert tr.translate("MLS_SNAPSHOT", snap(region, 42, 2), 0) is None     # an answer to a region request
+    assert tr.regions_skipped == 1
+    assert tr.translate("MLS_SNAPSHOT", snap(whole, 43, 3), 0)[0] == "snapshot"   # a requested whole map
+    header, _ = unpack_binary(tr.translate("MLS_SNAPSHOT", snap(region, 0, 4), 0)[1])
+    assert header["nblocks"] == region.nblocks                               # periodic: always the map
+
+
 def test_a_slow_page_gets_only_the_newest_frame_of_each_kind():
     class Fake:
         counters = {}

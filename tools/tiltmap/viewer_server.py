@@ -91,6 +91,8 @@ class Translator:
                  "pose": pose2d_t, "ptu": ptu_state_t, "sweep": sweep_status_t,
                  "heartbeat": heartbeat_t, "points": point_cloud_t}
         self.by_channel = {self.channels[k]: (k, types[k]) for k in types}
+        self.full_region: tuple[int, int, int, int] | None = None   # of the last whole-map snapshot
+        self.regions_skipped = 0
 
     def translate(self, channel: str, data: bytes, t_us: int) -> tuple[str, str | bytes] | None:
         entry = self.by_channel.get(channel)
@@ -113,6 +115,13 @@ class Translator:
             b = decode_snapshot(m)
         except SnapshotError as e:
             raise ValueError(str(e)) from e
+        region = (b.min_i, b.min_j, b.ni, b.nj)
+        if m.request_id != 0 and self.full_region is not None and _inside(region, self.full_region) \
+                and region != self.full_region:
+            # someone's request for a region of the map: not the whole map the page shows
+            self.regions_skipped += 1
+            return None
+        self.full_region = region
         n = b.nblocks
         cols = {"cell_i": (b.cell_i, np.int32), "cell_j": (b.cell_j, np.int32), "x": (b.x, np.float32),
                 "y": (b.y, np.float32), "z": (b.z, np.float32), "height": (b.height, np.float32),
@@ -190,6 +199,11 @@ class Translator:
         header = {"type": "points", "t": t_us, "scan_seq": m.scan_seq, "sweep_id": m.sweep_id,
                   "npoints": m.npoints}
         return "points", pack_binary(header, {"xyz": xyz})
+
+
+def _inside(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    """Cell region a = (min_i, min_j, ni, nj) lies within region b."""
+    return a[0] >= b[0] and a[1] >= b[1] and a[0] + a[2] <= b[0] + b[2] and a[1] + a[3] <= b[1] + b[3]
 
 
 class Client:
@@ -280,7 +294,8 @@ class ViewerServer:
             self.count("rejected_" + channel.lower())
             self.log_once("bad:" + channel, f"rejected a message on {channel}: {e} (counted; more are not logged)")
             return
-        if item is None:
+        if item is None:      # a region snapshot answering someone's request: not the whole map
+            self.count("skipped_" + channel.lower())
             return
         self.count("in_" + channel.lower())
         self.broadcast(*item)
