@@ -158,7 +158,7 @@ std::map<std::string, std::string> Config::dump() const { return values_; }
 std::string lcm_url(const Config& config) {
   if (config.has("lcm_url")) return config.get_string("lcm_url", "");
   if (const char* env = std::getenv("LCM_DEFAULT_URL")) return env;
-  return "udpm://239.255.76.67:7667?ttl=0";
+  return "udpm://239.255.76.67:7667?ttl=0&recv_buf_size=4194304";
 }
 
 }  // namespace tiltmap

@@ -1,6 +1,7 @@
 #include "tiltmap/service.h"
 
 #include <atomic>
+#include <cerrno>
 #include <csignal>
 #include <stdexcept>
 
@@ -34,6 +35,7 @@ int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
   while (!g_stop) {
     int r = lcm_->handleTimeout(tick_ms);
     if (r < 0) {
+      if (g_stop || errno == EINTR) continue;  // a signal interrupted the wait
       log_error("LCM receive failed; stopping");
       return 2;
     }

@@ -84,4 +84,4 @@ def lcm_url(config: Config | None = None) -> str:
     """--lcm-url / lcm_url, else $LCM_DEFAULT_URL, else this host only (ttl=0)."""
     if config is not None and "lcm_url" in config.values:
         return str(config.values["lcm_url"])
-    return os.environ.get("LCM_DEFAULT_URL", "udpm://239.255.76.67:7667?ttl=0")
+    return os.environ.get("LCM_DEFAULT_URL", "udpm://239.255.76.67:7667?ttl=0&recv_buf_size=4194304")

@@ -77,14 +77,13 @@ def run_sweeps(listener: Listener, publish, sweeps: int, pan_deg: float, tilt_in
             with listener.cond:
                 listener.cond.wait(0.2)
                 mine = [s for s in listener.messages["SWEEP_STATUS"][seen:] if s.request_id == req.request_id]
-            if mine:
-                last = mine[-1]
+            if mine and mine[-1] is not final:
+                last = final = mine[-1]
                 progress_bar(last.progress, f"sweep {k + 1}/{sweeps}: {last.scans} scans")
                 if last.state in (sweep_status_t.DONE, sweep_status_t.FAILED):
-                    final = last
                     break
         sys.stderr.write("\n")
-        if final is None:
+        if final is None or final.state not in (sweep_status_t.DONE, sweep_status_t.FAILED):
             raise RunError(f"sweep {k + 1}: no DONE/FAILED on SWEEP_STATUS within {timeout_s:.0f} s "
                            "(is sync running? see the service logs)")
         if final.state == sweep_status_t.FAILED:
@@ -145,14 +144,14 @@ def write_outputs(out: Path, collected: Collected, log_path: Path | None, params
 
     out.mkdir(parents=True, exist_ok=True)
     body = decode_snapshot(collected.snapshot)
-    plane_of_block = planes_io.plane_of_block(collected.planes, body.nblocks) if collected.planes else None
+    plane_of_block = planes_io.block_plane_map(collected.planes, body.nblocks) if collected.planes else None
     mls_io.write_blocks_csv(body, out / "blocks.csv", plane_of_block)
     if collected.planes is not None:
         planes_io.write_planes_json(collected.planes, out / "planes.json")
     else:
         (out / "planes.json").write_text("[]\n")
     if collected.grid is not None:
-        nav_io.write_grid_files(collected.grid, out)
+        nav_io.write_nav_files(nav_io.decode_nav_grid(collected.grid), out)
     if log_path is not None and log_path.exists():
         points_npz.write_points_npz(log_path, out / "points.npz")
     render.render_map(body, out / "map.png", color_by="kind")
@@ -160,7 +159,8 @@ def write_outputs(out: Path, collected: Collected, log_path: Path | None, params
                       planes=collected.planes)
 
     summary = {
-        "scans": int(sum(counters(collected.heartbeats.get("sync")).get(k, 0) for k in ("scans_in",))),
+        "scans": int(sum(s.scans for s in collected.sweeps if s.state == sweep_status_t.DONE)) or
+                 int(counters(collected.heartbeats.get("sync")).get("scans_in", 0)),
         "points_inserted": int(collected.snapshot.points_inserted),
         "blocks": int(body.nblocks),
         "planes": [] if collected.planes is None else [
@@ -203,3 +203,60 @@ def print_table(summary: dict, out: Path) -> None:
 def bus_url(explicit: str | None) -> str:
     """A run gets its own port (ttl=0) unless told otherwise, so two runs never mix."""
     return explicit or os.environ.get("TILTMAP_RUN_LCM_URL") or fresh_url()
+
+
+UPSTREAM_OF_SYNC = ("LASER_SCAN", "PTU_MOTION", "PTU_STATE", "ROBOT_POSE")
+
+
+def replay_to_outputs(log: Path, out: Path, speed: float = 1.0, overrides: list[str] = (),
+                      lcm_url: str | None = None, robot_size_m: float = 0.5) -> int:
+    """`tiltmap replay LOG --out DIR`: the stages downstream of the log's data, fed by lcm-logplayer,
+    then the same files as a run.  A log with laser scans is converted by sync; one with POINTS
+    only (an import, devsim's direct mode) starts at the map server."""
+    from . import lcmlog
+    from .recording import Recorder, replay
+    from .supervisor import Supervisor, SupervisorError
+
+    channels = {e.channel for e in lcmlog.events(log)}
+    if "LASER_SCAN" in channels:
+        stages, play = ["sync", "mls_map", "planes", "projection2d"], UPSTREAM_OF_SYNC
+    elif "POINTS" in channels:
+        stages, play = ["mls_map", "planes", "projection2d"], ("POINTS", "SWEEP_STATUS")
+    else:
+        print(f"tiltmap replay: {log} has neither LASER_SCAN nor POINTS (channels: {sorted(channels)})",
+              file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    url = bus_url(lcm_url)
+    log_path = out / "bus.lcmlog"
+    recorder = Recorder(log_path, ".*", url)
+    listener = listen_outputs(url)
+    supervisor = Supervisor(DEFAULT_CONFIG, overrides=list(overrides),
+                            vars={"robot_size_mm": str(round(robot_size_m * 1000))},
+                            log_dir=out / "logs", lcm_url=url, only=stages, run_dir=out / "run")
+    timings: dict[str, float] = {}
+    try:
+        t0 = time.monotonic()
+        recorder.start()
+        supervisor.start()
+        timings["startup_s"] = time.monotonic() - t0
+        t0 = time.monotonic()
+        replay(log, url, speed, channels="|".join(play))
+        timings["replay_s"] = time.monotonic() - t0
+        import lcm
+        bus = lcm.LCM(url)
+        time.sleep(0.5)  # let the last scans through sync and the map
+        t0 = time.monotonic()
+        collected = collect_outputs(listener, lambda ch, m: bus.publish(ch, m.encode()))
+        timings["final_map_planes_grid_s"] = time.monotonic() - t0
+    except (RunError, SupervisorError) as e:
+        print(f"tiltmap replay: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
+        return 1
+    finally:
+        supervisor.stop()
+        recorder.stop()
+        listener.close()
+    summary = write_outputs(out, collected, log_path, {"log": str(log), "speed": speed,
+                                                      "robot_size_m": robot_size_m}, timings)
+    print_table(summary, out)
+    return 0

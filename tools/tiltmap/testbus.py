@@ -22,8 +22,13 @@ import lcm
 _ports = itertools.count(20000 + (os.getpid() % 2000) * 10)
 
 
+# A large receive buffer: snapshots are several datagrams, and one lost fragment loses the whole
+# message (DESIGN §2).  The kernel caps it at net.core.rmem_max.
+RECV_BUF_BYTES = 4 << 20
+
+
 def fresh_url() -> str:
-    return f"udpm://239.255.76.67:{next(_ports)}?ttl=0"
+    return f"udpm://239.255.76.67:{next(_ports)}?ttl=0&recv_buf_size={RECV_BUF_BYTES}"
 
 
 class Listener:
