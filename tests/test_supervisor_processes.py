@@ -299,4 +299,5 @@ def test_missing_program_is_a_clear_error(bus, tmp_path):
     sup = start_supervisor(bus, cfg, tmp_path)
     assert sup.wait(15) == 1
     out = bus.log_of(sup)
-    assert "gave up on ghost" in out and "cannot start" in out
+    assert "gave up on ghost: cannot start /nonexistent/tiltmap-ghost: No such file or directory" in out
+    assert "ghost is not ready" in out

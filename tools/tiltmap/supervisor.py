@@ -203,7 +203,7 @@ class Supervisor:
                 if self._stopping:
                     raise SupervisorError("stopped while starting")
                 self._spawn(run)
-            ok, why = self._wait_service_ready(run, spec.ready_timeout_s)
+            ok, why = self._wait_service_ready(run, spec.ready_timeout_s, patient=spec.required)
             if ok:
                 self._say(f"{spec.name}: ready (pid {run.pid}) after "
                           f"{run.ready_at - run.started_at:.2f} s")
@@ -337,11 +337,17 @@ class Supervisor:
                                             stderr=subprocess.STDOUT, env=self._child_env(spec),
                                             cwd=spec.cwd, start_new_session=True, close_fds=True)
             except OSError as e:
-                log.write(f"--- supervisor: cannot start {spec.name}: {e}\n".encode())
+                # a missing or non-executable program: restarting cannot help, give up now
+                what = f"cannot start {spec.argv[0]}: {e.strerror or e}"
+                log.write(f"--- supervisor: {what}\n".encode())
                 run.proc = None
                 run.pid = None
-                run.state = "starting"
-                self._after_exit(run, f"cannot start: {e.strerror or e}", 127, now)
+                run.state = "failed"
+                run.last_exit, run.last_exit_code = what, 127
+                run.give_up_reason = f"gave up on {spec.name}: {what}; see {run.log_path}"
+                self._say("GIVING UP: " + run.give_up_reason, level="error" if spec.required else "warning")
+                self._publish_error(run.give_up_reason)
+                self._cond.notify_all()
                 return
         run.pid = run.proc.pid
         run.state = "starting"
@@ -349,12 +355,16 @@ class Supervisor:
             self._say(f"{spec.name}: restarted (restart {run.restarts}, pid {run.pid})")
         self._cond.notify_all()
 
-    def _wait_service_ready(self, run: ServiceRun, timeout: float) -> tuple[bool, str]:
+    def _wait_service_ready(self, run: ServiceRun, timeout: float, patient: bool = True) -> tuple[bool, str]:
+        """Until ready, given up, or timeout; not `patient` (an optional service): also returns at
+        its first crash, and the monitor goes on restarting it in the background."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
                 if run.state == "ready":
                     return True, ""
+                if run.state == "backoff" and not patient:
+                    return False, f"it ended ({run.last_exit}); restarting it in the background"
                 if run.state == "failed":
                     return False, run.give_up_reason
                 if run.state == "exited":
