@@ -185,3 +185,27 @@ def test_python_api_start_failure_raises(bus, tmp_path):
             sup.start()
     finally:
         sup.stop()
+
+
+@pytest.mark.parametrize("argv,expect", [
+    (["supervise", "--help"], "--set SVC.FIELD=VALUE"),
+    (["status", "--help"], "--listen-s"),
+    (["record", "--help"], "--until CHANNEL"),
+    (["replay", "--help"], "--speed K"),
+    (["spy", "--help"], "lcm-spy"),
+])
+def test_tiltmap_subcommands_have_help(argv, expect):
+    import subprocess
+    out = subprocess.run([str(paths.REPO / "tiltmap"), *argv], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert expect in out.stdout
+
+
+def test_tools_and_subcommands_are_the_same_code():
+    import subprocess
+    a = subprocess.run([str(paths.REPO / "tools" / "supervise"), "check", "--only", "sync", "--var", "h0_mm=812"],
+                       capture_output=True, text=True, timeout=30)
+    b = subprocess.run([str(paths.REPO / "tiltmap"), "supervise", "check", "--only", "sync", "--var", "h0_mm=812"],
+                       capture_output=True, text=True, timeout=30)
+    assert a.returncode == b.returncode == 0, a.stderr + b.stderr
+    assert a.stdout == b.stdout and "robot_laser_height=812" in a.stdout

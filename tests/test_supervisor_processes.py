@@ -48,14 +48,23 @@ STANDIN = textwrap.dedent(r'''
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             while True:
                 time.sleep(1)
-    time.sleep(float(os.environ.get("STANDIN_DELAY", "0")))
+    until = time.monotonic() + float(os.environ.get("STANDIN_DELAY", "0"))
+    while time.monotonic() < until and not stop:
+        time.sleep(0.02)
     lc = lcm.LCM(os.environ["LCM_DEFAULT_URL"])
     seq = 0
+    ready_at = time.monotonic() + float(os.environ.get("STANDIN_STARTING_S", "0"))
+    was_ready = False
     while not stop:
         seq += 1
         hb = heartbeat_t()
         hb.utime = int(time.time() * 1e6)
-        hb.name, hb.pid, hb.seq, hb.state = name, os.getpid(), seq, "ready"
+        ready = time.monotonic() >= ready_at
+        if ready and not was_ready:
+            note("ready")
+            was_ready = True
+        hb.name, hb.pid, hb.seq, hb.state = name, os.getpid(), seq, "ready" if ready else "starting"
+        hb.detail = "" if ready else "connecting to the device"
         hb.counter_names, hb.counter_values = ["ticks", "rejected"], [seq, 0]
         hb.ncounters = 2
         lc.publish("HEARTBEAT", hb.encode())
@@ -301,3 +310,58 @@ def test_missing_program_is_a_clear_error(bus, tmp_path):
     out = bus.log_of(sup)
     assert "gave up on ghost: cannot start /nonexistent/tiltmap-ghost: No such file or directory" in out
     assert "ghost is not ready" in out
+
+
+def test_heartbeat_in_state_starting_is_not_ready(bus, tmp_path, standin, marker):
+    """A driver heartbeats "starting" while it connects: what depends on it waits for "ready"."""
+    journal = tmp_path / "journal.txt"
+    cfg = write_set(tmp_path, f"""
+        [driver]
+        command = "{command(standin, 'hb', 'driver', marker)}"
+        [consumer]
+        command = "{command(standin, 'hb', 'consumer', marker)}"
+        depends_on = ["driver"]
+        """)
+    hb = bus.listen({"HEARTBEAT": heartbeat_t})
+    sup = start_supervisor(bus, cfg, tmp_path, env={"STANDIN_JOURNAL": str(journal), "STANDIN_STARTING_S": "1.0"})
+    wait_sup(hb, lambda c: c.get("services_ready") == 2)
+    sup.send_signal(signal.SIGTERM)
+    assert sup.wait(15) == 0
+    events = {(what, n): float(t) for t, what, n, _ in (l.split() for l in journal.read_text().splitlines())}
+    assert events[("start", "consumer")] >= events[("ready", "driver")]
+    assert events[("ready", "driver")] - events[("start", "driver")] >= 1.0
+
+    # and one that never gets past "starting" is reported with its own words
+    cfg = write_set(tmp_path, f"""
+        [driver]
+        command = "{command(standin, 'hb', 'driver', marker)}"
+        ready_timeout_s = 1.0
+        """)
+    sup = start_supervisor(bus, cfg, tmp_path, env={"STANDIN_STARTING_S": "100"})
+    assert sup.wait(15) == 1
+    assert ("no heartbeat of 'driver' in state ready (last: 'starting', 'connecting to the device')"
+            in bus.log_of(sup))
+    assert marked_processes(marker) == []
+
+
+def test_ctrl_c_during_start_stops_at_once(bus, tmp_path, standin, marker):
+    cfg = write_set(tmp_path, f"""
+        [first]
+        command = "{command(standin, 'hb', 'first', marker)}"
+        [slow]
+        command = "{command(standin, 'hb', 'slow', marker)}"
+        env = {{STANDIN_DELAY = "30"}}
+        ready_timeout_s = 60
+        [never_started]
+        command = "{command(standin, 'hb', 'never_started', marker)}"
+        """)
+    hb = bus.listen({"HEARTBEAT": heartbeat_t})
+    sup = start_supervisor(bus, cfg, tmp_path)
+    wait_sup(hb, lambda c: c.get("first.state") == 2 and c.get("slow.state") == 1)  # slow is starting
+    t0 = time.monotonic()
+    sup.send_signal(signal.SIGINT)
+    assert sup.wait(10) == 130
+    assert time.monotonic() - t0 < 3.0
+    assert "interrupted while starting slow" in bus.log_of(sup)
+    assert marked_processes(marker) == []
+    assert not (tmp_path / "logs" / "never_started.log").exists()

@@ -176,6 +176,7 @@ class Supervisor:
         self.heard: dict[str, tuple[heartbeat_t, float]] = {}  # last heartbeat per name, monotonic arrival
         self._cond = threading.Condition(threading.RLock())
         self._stopping = False
+        self._interrupted = False
         self._quit = False
         self._thread: threading.Thread | None = None
         self._lc: lcm.LCM | None = None
@@ -200,14 +201,16 @@ class Supervisor:
                 self._say(f"{spec.name}: disabled, not started")
                 continue
             with self._cond:
-                if self._stopping:
-                    raise SupervisorError("stopped while starting")
+                if self._stopping or self._interrupted:
+                    raise SupervisorError("interrupted while starting")
                 self._spawn(run)
             ok, why = self._wait_service_ready(run, spec.ready_timeout_s, patient=spec.required)
             if ok:
                 self._say(f"{spec.name}: ready (pid {run.pid}) after "
                           f"{run.ready_at - run.started_at:.2f} s")
                 continue
+            if self._interrupted:
+                raise SupervisorError(f"interrupted while starting {spec.name}")
             message = f"{spec.name} is not ready: {why}; its log: {run.log_path}"
             if spec.required:
                 self._say(message, level="error")
@@ -217,6 +220,10 @@ class Supervisor:
         with self._cond:
             self.state = "ready" if not self._failed_required() else "degraded"
         self._publish_heartbeat(force=True)
+
+    def interrupt(self) -> None:
+        """Makes a start() in progress give up at once (safe from a signal handler); call stop()."""
+        self._interrupted = True
 
     def wait_ready(self, timeout: float | None = None) -> bool:
         """True when every enabled required service is ready (within timeout); raises
@@ -369,12 +376,17 @@ class Supervisor:
                     return False, run.give_up_reason
                 if run.state == "exited":
                     return False, f"it ended ({run.last_exit}) and its restart policy is {run.spec.restart!r}"
-                if self._stopping:
+                if self._stopping or self._interrupted:
                     return False, "the supervisor is stopping"
                 left = deadline - time.monotonic()
                 if left <= 0:
                     what = (f"no heartbeat named {run.spec.ready_name!r} on {self.hb_channel}"
                             if run.spec.ready == "heartbeat" else "it did not stay up")
+                    heard = self.heard.get(run.spec.ready_name)
+                    if run.spec.ready == "heartbeat" and heard and heard[1] >= run.started_at:
+                        what = (f"no heartbeat of {run.spec.ready_name!r} in state "
+                                f"{'/'.join(run.spec.ready_states)} (last: {heard[0].state!r}"
+                                + (f", {heard[0].detail!r}" if heard[0].detail else "") + ")")
                     extra = f", {run.restarts} restarts, last {run.last_exit}" if run.restarts else ""
                     return False, f"{what} within {timeout:g} s (state {run.state}{extra})"
                 self._cond.wait(min(left, 0.1))
@@ -480,7 +492,7 @@ class Supervisor:
             for run in self.runs:
                 if (run.spec.ready == "heartbeat" and run.spec.ready_name == hb.name
                         and run.state == "starting" and run.pid is not None
-                        and hb.state != "stopping" and self._is_ours(hb.pid, run.pid)):
+                        and hb.state in run.spec.ready_states and self._is_ours(hb.pid, run.pid)):
                     self._mark_ready(run, now)
 
     def _is_ours(self, hb_pid: int, service_pid: int) -> bool:

@@ -42,6 +42,7 @@ SERVICE_DEFAULTS: dict[str, Any] = {
     "ready": "heartbeat",        # "heartbeat": its first heartbeat_t with name == ready_name;
                                  # "started": alive ready_delay_s after the start
     "ready_name": None,          # default: the service's name
+    "ready_states": ["ready"],   # heartbeat states that count as ready ("starting" = still connecting)
     "ready_delay_s": 0.2,
     "ready_timeout_s": 15.0,
     "stop_timeout_s": 5.0,       # SIGTERM, then SIGKILL after this
@@ -73,6 +74,7 @@ class ServiceSpec:
     backoff_reset_s: float
     ready: str
     ready_name: str
+    ready_states: list[str]
     ready_delay_s: float
     ready_timeout_s: float
     stop_timeout_s: float
@@ -258,9 +260,18 @@ def _spec(name: str, table: dict[str, Any], var_values: dict[str, str], origin: 
         max_restarts=num("max_restarts", int), restart_window_s=num("restart_window_s"),
         backoff_initial_s=num("backoff_initial_s"), backoff_max_s=num("backoff_max_s"),
         backoff_reset_s=num("backoff_reset_s"), ready=t["ready"],
-        ready_name=str(t["ready_name"] or name), ready_delay_s=num("ready_delay_s"),
+        ready_name=str(t["ready_name"] or name), ready_states=_states(name, t["ready_states"]),
+        ready_delay_s=num("ready_delay_s"),
         ready_timeout_s=num("ready_timeout_s"), stop_timeout_s=num("stop_timeout_s"),
         required=t["required"], enabled=t["enabled"], cwd=cwd)
+
+
+def _states(name: str, value: Any) -> list[str]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"services: {name}.ready_states must be a list of heartbeat states, got {value!r}")
+    return value
 
 
 def dependency_order(specs: list[ServiceSpec]) -> list[ServiceSpec]:

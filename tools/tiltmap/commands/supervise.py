@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     def on_signal(signum, _frame):
         got["sig"] = signum
         wake.set()
+        sup.interrupt()  # a start in progress gives up at once
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
                 break
     except SupervisorError as e:
         print(f"supervise: {e}", file=sys.stderr, flush=True)
-        code = 1
+        code = 130 if got["sig"] else 1
     finally:
         # a second Ctrl-C during the stop must not leave processes: ignore it, the stop is bounded
         for sig in (signal.SIGINT, signal.SIGTERM):
