@@ -111,6 +111,17 @@ class AxisMove:
                 return seg.at(t - seg.t)
         return self.target, 0.0
 
+    def positions(self, times) -> "np.ndarray":
+        """Vectorised position() over an array of instants."""
+        import numpy as np
+        times = np.asarray(times, dtype=float)
+        out = np.full(times.shape, self.target)
+        for seg in self.segments:
+            tau = times - seg.t
+            inside = (tau >= 0) & (tau < seg.dur)
+            out = np.where(inside, seg.p + seg.u * tau + 0.5 * seg.acc * tau * tau, out)
+        return np.where(times < self.t0, self.p0, out)
+
     def position(self, t: float) -> float:
         return self.state(t)[0]
 

@@ -38,7 +38,7 @@ def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_in
     for k in range(n):
         ts = t_start + k * period
         if continuous:
-            tilt = np.radians([move.position(ts + x) for x in dt])
+            tilt = np.radians(move.positions(ts + dt))
         else:
             tilt = np.full(len(steps), math.radians(tilt_init_deg + sign * k * tilt_inc_deg))
         o, d = beam_origin_and_direction(math.radians(pan_deg), tilt, steps, scene.robot, scene.h0,

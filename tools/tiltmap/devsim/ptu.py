@@ -77,13 +77,7 @@ class Axis:
             mask = times >= m.t0
             if not mask.any():
                 continue
-            pos = np.full(times.shape, m.target)
-            for seg in reversed(m.segments):
-                tau = times - seg.t
-                inside = (tau >= 0) & (tau < seg.dur)
-                pos = np.where(inside, seg.p + seg.u * tau + 0.5 * seg.acc * tau * tau, pos)
-            pos = np.where(times < m.t0, m.p0, pos)
-            out = np.where(mask, pos, out)
+            out = np.where(mask, m.positions(times), out)
         return out
 
 
