@@ -111,17 +111,32 @@ def collect_outputs(listener: Listener, publish, timeout_s: float = 60.0) -> Col
     if snapshot is None:
         raise RunError("the map server did not answer MLS_REQUEST (is mls_map running?)")
     t_snap = time.monotonic()
+    # planes and projection2d work on the newest snapshot they have (they skip older ones when the
+    # map server publishes faster than they finish), so take the first snapshot at or after ours
+    # that both have answered; fall back to what there is.
+    deadline = time.monotonic() + timeout_s
     planes = grid = None
-    try:
-        planes = listener.wait_for("PLANES", lambda m: m.snapshot_seq == snapshot.seq, timeout_s)
-    except TimeoutError:
-        print("tiltmap: warning: no PLANES for the final snapshot (planes stage down?)", file=sys.stderr)
-    t_planes = time.monotonic()
-    try:
-        grid = listener.wait_for("NAV_GRID", lambda m: m.snapshot_seq == snapshot.seq, timeout_s)
-    except TimeoutError:
-        print("tiltmap: warning: no NAV_GRID for the final snapshot (projection2d down?)", file=sys.stderr)
-    t_grid = time.monotonic()
+    while True:
+        with listener.cond:
+            snaps = {m.seq: m for m in listener.messages["MLS_SNAPSHOT"] if m.seq >= snapshot.seq}
+            by_planes = {m.snapshot_seq: m for m in listener.messages["PLANES"] if m.snapshot_seq in snaps}
+            by_grid = {m.snapshot_seq: m for m in listener.messages["NAV_GRID"] if m.snapshot_seq in snaps}
+            both = sorted(set(by_planes) & set(by_grid))
+            if both:
+                seq = both[0]
+                snapshot, planes, grid = snaps[seq], by_planes[seq], by_grid[seq]
+                break
+            if time.monotonic() > deadline:
+                if by_planes or by_grid:  # one stage is down: keep what the other made
+                    seq = min(set(by_planes) | set(by_grid))
+                    snapshot, planes, grid = snaps[seq], by_planes.get(seq), by_grid.get(seq)
+                if planes is None:
+                    print("tiltmap: warning: no PLANES for the final map (planes stage down?)", file=sys.stderr)
+                if grid is None:
+                    print("tiltmap: warning: no NAV_GRID for the final map (projection2d down?)", file=sys.stderr)
+                break
+            listener.cond.wait(0.2)
+    t_planes = t_grid = time.monotonic()
     beats: dict[str, heartbeat_t] = {}
     for hb in listener.messages["HEARTBEAT"]:
         beats[hb.name] = hb
