@@ -211,7 +211,9 @@ class Supervisor:
                 continue
             if self._interrupted:
                 raise SupervisorError(f"interrupted while starting {spec.name}")
-            message = f"{spec.name} is not ready: {why}; its log: {run.log_path}"
+            message = f"{spec.name} is not ready: {why}"
+            if str(run.log_path) not in message:
+                message += f"; its log: {run.log_path}"
             if spec.required:
                 self._say(message, level="error")
                 self.state = "degraded"
