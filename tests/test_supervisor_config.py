@@ -209,3 +209,16 @@ def test_tools_and_subcommands_are_the_same_code():
                        capture_output=True, text=True, timeout=30)
     assert a.returncode == b.returncode == 0, a.stderr + b.stderr
     assert a.stdout == b.stdout and "robot_laser_height=812" in a.stdout
+
+
+def test_multihost_files_split_the_pipeline(tmp_path):
+    builtins = {"repo": str(paths.REPO), "run_dir": str(tmp_path), "shared": str(paths.SHARED)}
+    robot = load_service_set(paths.REPO / "tools/services.multihost/robot.toml", [], {}, builtins)
+    base = load_service_set(paths.REPO / "tools/services.multihost/base.toml", [], {}, builtins)
+    assert [s.name for s in robot.services] == ["laser_driver", "ptu_driver", "sync"]
+    assert [s.name for s in base.services] == ["sync", "mls_map", "planes", "projection2d", "nav"]
+    assert base.get("sync").external and base.get("sync").argv == []
+    assert not any(s.external for s in robot.services)
+    assert robot.supervisor["name"] != base.supervisor["name"]
+    started_here = {s.name for s in robot.services} | {s.name for s in base.services if not s.external}
+    assert started_here == {"laser_driver", "ptu_driver", "sync", "mls_map", "planes", "projection2d", "nav"}

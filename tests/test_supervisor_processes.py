@@ -365,3 +365,47 @@ def test_ctrl_c_during_start_stops_at_once(bus, tmp_path, standin, marker):
     assert "interrupted while starting slow" in bus.log_of(sup)
     assert marked_processes(marker) == []
     assert not (tmp_path / "logs" / "never_started.log").exists()
+
+
+def test_two_hosts_external_service_is_awaited_not_started(bus, tmp_path, standin, marker):
+    """Two supervisors on one bus, as on two hosts: the base waits for the robot's service."""
+    journal = tmp_path / "journal.txt"
+    base_cfg = tmp_path / "base.toml"
+    base_cfg.write_text(textwrap.dedent(f"""
+        [supervisor]
+        name = "supervisor_base"
+        [producer]
+        external = true
+        [consumer]
+        command = "{command(standin, 'hb', 'consumer', marker)}"
+        depends_on = ["producer"]
+        """))
+    robot_cfg = tmp_path / "robot.toml"
+    robot_cfg.write_text(textwrap.dedent(f"""
+        [supervisor]
+        name = "supervisor_robot"
+        [producer]
+        command = "{command(standin, 'hb', 'producer', marker)}"
+        """))
+    hb = bus.listen({"HEARTBEAT": heartbeat_t})
+    env = {"STANDIN_JOURNAL": str(journal)}
+    base = bus.spawn([SUPERVISE, "--config", base_cfg, "--log-dir", tmp_path / "base"], "base", env=env)
+    hb.wait_for("HEARTBEAT", lambda m: m.name == "supervisor_base" and "producer:starting" in m.detail, 10)
+    time.sleep(0.5)
+    assert not journal.exists() or "consumer" not in journal.read_text()   # still waiting
+    robot = bus.spawn([SUPERVISE, "--config", robot_cfg, "--log-dir", tmp_path / "robot"], "robot", env=env)
+    hb.wait_for("HEARTBEAT", lambda m: m.name == "supervisor_base" and "consumer:ready" in m.detail, 15)
+    starts = [l.split()[2] for l in journal.read_text().splitlines() if l.split()[1] == "start"]
+    assert starts == ["producer", "consumer"]
+
+    out = subprocess.run([SUPERVISE, "status", "--lcm-url", bus.url], capture_output=True, text=True, timeout=10)
+    names = [l.split()[0] for l in out.stdout.splitlines()[1:]]
+    assert {"supervisor_base", "supervisor_robot", "producer", "consumer"} <= set(names)
+
+    base.send_signal(signal.SIGTERM)                    # stopping the base leaves the robot's alone
+    assert base.wait(15) == 0
+    producer = [p for p, cmd in marked_processes(marker) if " producer " in cmd]
+    assert len(producer) == 1
+    robot.send_signal(signal.SIGTERM)
+    assert robot.wait(15) == 0
+    assert marked_processes(marker) == []

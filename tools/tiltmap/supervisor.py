@@ -203,11 +203,19 @@ class Supervisor:
             with self._cond:
                 if self._stopping or self._interrupted:
                     raise SupervisorError("interrupted while starting")
-                self._spawn(run)
+                if spec.external:
+                    run.state = "starting"  # awaited, started by someone else
+                    run.started_at = time.monotonic()
+                    self._say(f"{spec.name}: external, waiting for its heartbeat")
+                    heard = self.heard.get(spec.ready_name)
+                    if heard and heard[0].state in spec.ready_states and time.monotonic() - heard[1] < 2.0:
+                        self._mark_ready(run, time.monotonic())
+                else:
+                    self._spawn(run)
             ok, why = self._wait_service_ready(run, spec.ready_timeout_s, patient=spec.required)
             if ok:
-                self._say(f"{spec.name}: ready (pid {run.pid}) after "
-                          f"{run.ready_at - run.started_at:.2f} s")
+                pid = f"pid {run.pid}" if not spec.external else f"external, pid {self.heard[spec.ready_name][0].pid}"
+                self._say(f"{spec.name}: ready ({pid}) after {run.ready_at - run.started_at:.2f} s")
                 continue
             if self._interrupted:
                 raise SupervisorError(f"interrupted while starting {spec.name}")
@@ -422,6 +430,7 @@ class Supervisor:
                 if pid == run.pid:
                     self._on_exit(run, status, now)
             if (run.state == "starting" and run.spec.ready == "started" and run.pid is not None
+                    and not run.spec.external
                     and now - run.started_at >= run.spec.ready_delay_s):
                 self._mark_ready(run, now)
             if run.state == "backoff" and now >= run.next_start_at and not self._stopping:
@@ -492,8 +501,12 @@ class Supervisor:
         with self._cond:
             self.heard[hb.name] = (hb, now)
             for run in self.runs:
-                if (run.spec.ready == "heartbeat" and run.spec.ready_name == hb.name
-                        and run.state == "starting" and run.pid is not None
+                if run.spec.ready_name != hb.name or run.state != "starting":
+                    continue
+                if run.spec.external:
+                    if hb.state in run.spec.ready_states:
+                        self._mark_ready(run, now)
+                elif (run.spec.ready == "heartbeat" and run.pid is not None
                         and hb.state in run.spec.ready_states and self._is_ours(hb.pid, run.pid)):
                     self._mark_ready(run, now)
 

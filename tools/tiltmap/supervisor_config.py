@@ -49,6 +49,8 @@ SERVICE_DEFAULTS: dict[str, Any] = {
     "required": True,            # false: a run goes on without it (start() does not fail)
     "enabled": True,             # false: listed but not started (e.g. --set nav.enabled=false)
     "cwd": None,                 # working directory (default: the repository)
+    "external": False,           # true: runs elsewhere (another host); not started or stopped here,
+                                 # only awaited: ready at its first heartbeat in a ready state
 }
 
 SUPERVISOR_DEFAULTS: dict[str, Any] = {
@@ -81,6 +83,7 @@ class ServiceSpec:
     required: bool
     enabled: bool
     cwd: str
+    external: bool = False
 
     def backoff_s(self, consecutive_failures: int) -> float:
         """Bounded exponential backoff: initial, 2x, 4x, ... capped at backoff_max_s."""
@@ -205,8 +208,12 @@ def _spec(name: str, table: dict[str, Any], var_values: dict[str, str], origin: 
     t.update(table)
     where = f"{name}"
 
+    if not isinstance(t["external"], bool):
+        raise ConfigError(f"services: {name}.external must be true or false, got {t['external']!r}")
     command = t["command"]
-    if isinstance(command, str):
+    if t["external"] and command is None:
+        argv = []
+    elif isinstance(command, str):
         try:
             argv = shlex.split(command)
         except ValueError as e:
@@ -215,7 +222,7 @@ def _spec(name: str, table: dict[str, Any], var_values: dict[str, str], origin: 
         argv = [str(a) for a in command]
     else:
         raise ConfigError(f"services: {name}: `command` (a string or a list of strings) is required")
-    if not argv:
+    if not argv and not t["external"]:
         raise ConfigError(f"services: {name}: empty command")
     args = t["args"]
     if isinstance(args, str):
@@ -263,7 +270,7 @@ def _spec(name: str, table: dict[str, Any], var_values: dict[str, str], origin: 
         ready_name=str(t["ready_name"] or name), ready_states=_states(name, t["ready_states"]),
         ready_delay_s=num("ready_delay_s"),
         ready_timeout_s=num("ready_timeout_s"), stop_timeout_s=num("stop_timeout_s"),
-        required=t["required"], enabled=t["enabled"], cwd=cwd)
+        required=t["required"], enabled=t["enabled"], cwd=cwd, external=t["external"])
 
 
 def _states(name: str, value: Any) -> list[str]:

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "check":
         for s in sup.set.services:
             deps = f"  (after {', '.join(s.depends_on)})" if s.depends_on else ""
-            print(f"{s.name}: {' '.join(s.argv)}{deps}")
+            print(f"{s.name}: {' '.join(s.argv) if not s.external else '(external: awaited, not started)'}{deps}")
         return 0
 
     got = {"sig": None}
