@@ -137,3 +137,35 @@ def test_bad_port_is_a_clear_error_and_no_crash(bus, tmp_path):
     beats = [h for h in L.messages["HEARTBEAT"] if h.name == "laser_driver"]
     assert beats and beats[-1].state == "degraded"
     assert "nothing-here" in bus.log_of(drv)
+
+
+def test_dropped_bytes_and_garbage_never_crash_the_driver(bus, tmp_path):
+    L, sim, drv = start(bus, tmp_path, "--drop-rate", "0.2", "--corrupt-rate", "0.1", "--seed", "9")
+    L.wait_for("LASER_SCAN", timeout=20, count=20)
+    assert drv.poll() is None
+    assert all(s.nranges == 682 for s in L.messages["LASER_SCAN"])
+    faulty = {t.device_timestamp_raw for t in L.messages["SIM_TRUTH"] if t.fault}
+    assert not faulty & {s.device_timestamp_raw for s in L.messages["LASER_SCAN"]}
+
+
+def test_random_bytes_on_the_line(bus, tmp_path):
+    import os
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    link = tmp_path / "noise"
+    os.symlink(os.ttyname(slave), link)
+    L = bus.listen(CHANNELS)
+    drv = spawn_laser_driver(bus, link)
+    rng = np.random.default_rng(1)
+    t_end = time.monotonic() + 4
+    while time.monotonic() < t_end:
+        chunk = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+        if rng.random() < 0.3:
+            chunk += b"\n\n"                      # complete "replies" of garbage too
+        os.write(master, chunk)
+        time.sleep(0.01)
+    assert drv.poll() is None
+    assert not L.messages["LASER_SCAN"]
+    os.close(master)
+    os.close(slave)

@@ -53,7 +53,7 @@ class UrgEmulator:
     def __init__(self, link: PtyLink, clock: SimClock, device_clock: DeviceClock,
                  physics: LaserPhysics, faults: UrgFaults | None = None, seed: int = 0,
                  scip1_startup: bool = False, on_truth=None, counters=None,
-                 motor_error_ppm: float = 250.0, state_version=None, prepare_s: float = 0.045):
+                 motor_error_ppm: float = 250.0, state_version=None, prepare_s: float = 0.07):
         self.link, self.clock, self.devclock, self.physics = link, clock, device_clock, physics
         self.faults = faults or UrgFaults()
         self.rng = np.random.default_rng(seed + 7919)
