@@ -117,14 +117,23 @@ def test_nearer_blocks_hide_farther_ones():
 
 def test_cutaway_makes_the_near_walls_see_through(office):
     body, _ = office
-    opaque = render_image(body, cutaway=False)[:700]
-    cut = render_image(body)[:700]
-    # the near walls no longer hide the floor: more of it shows, and less wall red
-    assert blues(cut).sum() > blues(opaque).sum() + 3000
-    assert reds(cut).sum() < 0.6 * reds(opaque).sum()
+    c = vs.columns(body)
+    # colour the floor alone (as "plane 0") to count how much of it the picture shows
+    floor_only = np.where((c["kind"] == 0) & (np.abs(c["z"]) < 0.04), 0, -1)
+
+    def floor_pixels(img):      # the floor's green, pure or seen through a see-through wall
+        r, g, b = (img[:700, :, k].astype(int) for k in range(3))
+        return ((g > r + 40) & (g > b + 40)).sum()
+
+    opaque = render_image(body, "plane", plane_of_block=floor_only, cutaway=False)
+    cut = render_image(body, "plane", plane_of_block=floor_only)
+    # the near walls no longer hide the floor: more of it shows in its own colour
+    assert floor_pixels(cut) > floor_pixels(opaque) + 3000, (floor_pixels(cut), floor_pixels(opaque))
+    k_opaque, k_cut = render_image(body, cutaway=False)[:700], render_image(body)[:700]
+    assert reds(k_cut).sum() < 0.6 * reds(k_opaque).sum()
     # what they hid shows through them: floor blue blended with wall red (purple), and pale red
     # over the white background
-    r, g, b = (cut[..., k].astype(int) for k in range(3))
+    r, g, b = (k_cut[..., k].astype(int) for k in range(3))
     purple = (b > 120) & (r > 60) & (r > g + 8)          # blue has r < g
     pale = (r > 200) & (g > 150) & (g < 230) & (np.abs(g - b) < 25) & (r - g > 25)
     assert purple.sum() > 1000 and pale.sum() > 3000, (purple.sum(), pale.sum())
@@ -147,9 +156,9 @@ def test_big_map_renders_in_seconds():
     walls = [(i, j, 2.6, 2.6, 1) for i in range(n_i) for j in (0, n_j - 1)] + \
             [(i, j, 2.6, 2.6, 1) for i in (0, n_i - 1) for j in range(n_j)]
     body = _blocks(floor + walls)
-    t = time.monotonic()
+    t = time.process_time()          # this process' CPU: other processes' load does not count
     img = render_image(body)
-    dt = time.monotonic() - t
+    dt = time.process_time() - t
     assert body.n >= 20_000
     assert dt < 6.0, dt
     assert reds(img).sum() > 5000 and blues(img).sum() > 50_000

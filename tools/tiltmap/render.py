@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .png import add_legend, draw_text, write_png
+from .png import GLYPH_H, draw_text, text_width, write_png
 
 RED = (205, 45, 35)          # vertical blocks (DESIGN §8)
 BLUE = (40, 85, 205)         # horizontal blocks
@@ -214,16 +214,35 @@ def render_image(body, color_by: str = "kind", plane_of_block=None, planes=None,
     text = title if title is not None else (
         f"{cols.n} blocks, cell {cols.cell_size * 1000:.0f} mm" + (", by plane" if color_by == "plane" else ""))
     draw_text(canvas, 8, 8, text, (0, 0, 0), 2)
-    return add_legend(canvas, legend)
+    return _with_legend(canvas, legend)
+
+
+def _with_legend(image: np.ndarray, entries: list[tuple[str, tuple[int, int, int]]],
+                 scale: int = 2) -> np.ndarray:
+    """The image with a legend strip below: a swatch and a name per entry, in as many columns as
+    the width holds (a map with many planes keeps its picture's proportions)."""
+    pad, row_h = 4 * scale, (GLYPH_H + 3) * scale
+    swatch = GLYPH_H * scale
+    col_w = max(text_width(name, scale) for name, _ in entries) + swatch + 3 * scale + 6 * pad
+    ncols = max(1, min(len(entries), (image.shape[1] - pad) // col_w))
+    nrows = -(-len(entries) // ncols)
+    strip = np.empty((2 * pad + nrows * row_h, image.shape[1], 3), np.uint8)
+    strip[:] = BACKGROUND
+    for k, (name, colour) in enumerate(entries):
+        x, y = pad + (k // nrows) * col_w, pad + (k % nrows) * row_h
+        strip[y:y + swatch, x:x + swatch] = colour
+        draw_text(strip, x + swatch + 3 * scale, y, name, (0, 0, 0), scale)
+    return np.concatenate([image, strip], axis=0)
 
 
 def near_side_walls(cols: BlockColumns, forward: np.ndarray, reach: float = 1.0,
                     floor_band: float = 0.3) -> np.ndarray:
-    """Vertical blocks with no floor patch between them and the camera (within `reach` m along the
-    camera's ground direction): the room's walls on the camera's side, which would hide the room.
-    They are drawn see-through (a cutaway), walls inside the room stay opaque."""
+    """Blocks off the floor (vertical ones, and patches above `floor_band` m) with no floor patch
+    between them and the camera (within `reach` m along the camera's ground direction): the room's
+    walls on the camera's side, which would hide the room.  They are drawn see-through (a cutaway);
+    walls and furniture inside the room stay opaque."""
     out = np.zeros(cols.n, bool)
-    vertical = np.flatnonzero(cols.kind == 1)
+    vertical = np.flatnonzero((cols.kind == 1) | (np.abs(cols.z) >= floor_band))
     floor = (cols.kind == 0) & (np.abs(cols.z) < floor_band)
     if not len(vertical) or not floor.any():
         return out

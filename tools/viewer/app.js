@@ -140,16 +140,39 @@ function colourBlocks() {
 
 function planeOfBlock() {
   const s = state.snapshot, pl = state.planes;
-  if (!s || !pl || pl.header.nblocks !== s.header.nblocks) return null;   // planes of another map
-  const out = new Int32Array(s.header.nblocks).fill(-1);
-  let at = 0;
-  for (const p of pl.header.planes) {
-    for (let k = 0; k < p.ninliers; k++) {
-      const b = pl.arrays.inlier_block[at + k];
-      if (b >= 0 && b < out.length) out[b] = p.id;
+  if (!s || !pl) return null;
+  const n = s.header.nblocks;
+  const out = new Int32Array(n).fill(-1);
+  if (pl.header.nblocks === n) {             // the planes of this very block list: its inliers
+    let at = 0;
+    for (const p of pl.header.planes) {
+      for (let k = 0; k < p.ninliers; k++) {
+        const b = pl.arrays.inlier_block[at + k];
+        if (b >= 0 && b < n) out[b] = p.id;
+      }
+      at += p.ninliers;
     }
-    at += p.ninliers;
+    state.planeMatch = 'inliers';
+    return out;
   }
+  // Planes of an older map (the newest planes are on their way): a block takes the nearest
+  // plane within 2 cells of it and inside its extent, so the colours do not flicker meanwhile.
+  const a = s.arrays, cs = s.header.cell_size, tol = 2 * cs;
+  const best = new Float32Array(n).fill(tol);
+  for (const p of pl.header.planes) {
+    const [px, py, pz] = p.point, [nx, ny, nz] = p.normal, [ux, uy, uz] = p.axis_u, [vx, vy, vz] = p.axis_v;
+    const [u0, u1, v0, v1] = p.extent;
+    for (let k = 0; k < n; k++) {
+      const dx = a.x[k] - px, dy = a.y[k] - py, dz = (a.kind[k] === 1 ? a.z[k] - a.height[k] / 2 : a.z[k]) - pz;
+      const d = Math.abs(dx * nx + dy * ny + dz * nz);
+      if (d >= best[k]) continue;
+      const u = dx * ux + dy * uy + dz * uz, v = dx * vx + dy * vy + dz * vz;
+      if (u < u0 - tol || u > u1 + tol || v < v0 - tol || v > v1 + tol) continue;
+      best[k] = d;
+      out[k] = p.id;
+    }
+  }
+  state.planeMatch = 'distance';
   return out;
 }
 
@@ -181,7 +204,7 @@ function drawPlanes() {
     const pts = [corner(u0, v0), corner(u1, v0), corner(u1, v1), corner(u0, v1)];
     const g = new THREE.BufferGeometry().setFromPoints(pts);
     g.setIndex([0, 1, 2, 0, 2, 3]);
-    const mat = new THREE.MeshBasicMaterial({ color: planeColour(p.id), transparent: true, opacity: 0.18,
+    const mat = new THREE.MeshBasicMaterial({ color: planeColour(p.id), transparent: true, opacity: 0.12,
                                               side: THREE.DoubleSide, depthWrite: false });
     const mesh = new THREE.Mesh(g, mat);
     mesh.renderOrder = 2;
@@ -257,7 +280,8 @@ function updateMapInfo() {
   const nv = s.arrays.kind.reduce((acc, k) => acc + (k === 1 ? 1 : 0), 0);
   let text = `snapshot ${h.seq}: ${h.nblocks} blocks (${nv} vertical, ${h.nblocks - nv} horizontal), ` +
              `${h.points_inserted} points, cell ${(h.cell_size * 1000).toFixed(0)} mm`;
-  if (state.planes) text += `; ${state.planes.header.planes.length} planes of snapshot ${state.planes.header.snapshot_seq}`;
+  if (state.planes) text += `; ${state.planes.header.planes.length} planes of snapshot ${state.planes.header.snapshot_seq}` +
+                            (state.planeMatch === 'distance' ? ' (blocks matched by distance)' : '');
   if (state.grid) text += `; grid ${state.grid.header.width}×${state.grid.header.height} for a ${state.grid.header.robot_size.toFixed(2)} m robot`;
   $('mapinfo').textContent = text;
 }

@@ -19,7 +19,9 @@ class InputError(ValueError):
 
 
 def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_channel: str = "PLANES"):
-    """(blocks, planes) from any INPUT form; planes is a plane_list_t, a planes.json list or None."""
+    """(blocks, planes, planes_blocks) from any INPUT form: the map; its planes (a plane_list_t, a
+    planes.json list or None); the block list those planes are of (the map itself, except in a log
+    whose last snapshot's planes were not recorded: then the newest snapshot that has them)."""
     from tiltmap_lcm import mls_block_list_t, mls_snapshot_t, plane_list_t
 
     from ..render import BlockColumns
@@ -32,37 +34,49 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
         blocks = BlockColumns.from_csv(path)
         pj = path.with_name("planes.json")
         planes = json.loads(pj.read_text()) if pj.exists() else None
-        return blocks, planes
+        return blocks, planes, blocks
     data = path.read_bytes()
     if data[:4] == LCM_LOG_MAGIC:
         from ..lcmlog import events
-        snap, plane_msgs = None, []
+        snaps, plane_msgs = [], {}
         for e in events(path, {snapshot_channel, planes_channel}):
             try:
                 if e.channel == snapshot_channel:
-                    snap = mls_snapshot_t.decode(e.data)
+                    snaps.append(mls_snapshot_t.decode(e.data))
                 else:
-                    plane_msgs.append(plane_list_t.decode(e.data))
+                    p = plane_list_t.decode(e.data)
+                    plane_msgs[(p.snapshot_seq, p.nblocks)] = p
             except Exception:  # noqa: BLE001 - a bad message in a log is skipped, not fatal
                 continue
-        if snap is None:
+        if not snaps:
             raise InputError(f"{path}: no {snapshot_channel} message in this log")
         try:
-            body = decode_snapshot(snap)
+            body = decode_snapshot(snaps[-1])
         except SnapshotError as e:
             raise InputError(f"{path}: last snapshot: {e}") from e
-        match = [p for p in plane_msgs if p.snapshot_seq == snap.seq and p.nblocks == body.nblocks]
-        return body, (match[-1] if match else None)
+        # planes.png: the newest snapshot whose PLANES are in the log (the last snapshot's planes
+        # may not have been published before the log ended)
+        for snap in reversed(snaps):
+            planes = plane_msgs.get((snap.seq, snap.nblocks))
+            if planes is not None:
+                try:
+                    return body, planes, (body if snap is snaps[-1] else decode_snapshot(snap))
+                except SnapshotError:
+                    continue
+        return body, None, body
     if data[:8] == CHECKPOINT_MAGIC:
-        return read_checkpoint(path, data), None
+        body = read_checkpoint(path, data)
+        return body, None, body
     # a snapshot file, or a bare block list (raw or zlib)
     for attempt in ("snapshot", "raw", "zlib"):
         try:
             if attempt == "snapshot":
-                return decode_snapshot(mls_snapshot_t.decode(data)), None
-            if attempt == "raw":
-                return mls_block_list_t.decode(data), None
-            return mls_block_list_t.decode(zlib.decompress(data)), None
+                body = decode_snapshot(mls_snapshot_t.decode(data))
+            elif attempt == "raw":
+                body = mls_block_list_t.decode(data)
+            else:
+                body = mls_block_list_t.decode(zlib.decompress(data))
+            return body, None, body
         except Exception:  # noqa: BLE001 - try the next form
             continue
     raise InputError(f"{path}: neither an lcm log, a snapshot, a checkpoint nor a blocks.csv")
@@ -95,7 +109,7 @@ def run(args) -> int:
     from ..render import RenderError, render_map
 
     try:
-        blocks, planes = load_map(args.input)
+        blocks, planes, planes_blocks = load_map(args.input)
     except InputError as e:
         print(f"tiltmap render: {e}", file=sys.stderr)
         return 2
@@ -110,7 +124,7 @@ def run(args) -> int:
         options["elevation_deg"] = args.elevation
     try:
         a = render_map(blocks, out / "map.png", "kind", **options)
-        b = render_map(blocks, out / "planes.png", "plane", planes=planes, **options)
+        b = render_map(planes_blocks, out / "planes.png", "plane", planes=planes, **options)
     except RenderError as e:
         print(f"tiltmap render: {e}", file=sys.stderr)
         return 2
