@@ -146,3 +146,63 @@ def test_a_bad_scene_is_a_clear_error(tmp_path):
     r = subprocess.run([str(paths.REPO / "tiltmap"), "run", "--scene", str(tmp_path / "bad.json"),
                         "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "missing required key 'mount'" in r.stderr
+
+
+def test_replay_of_the_run_gives_the_same_map(office_run, tmp_path, bus):
+    out, _ = office_run
+    r = subprocess.run([str(paths.REPO / "tiltmap"), "replay", str(out / "bus.lcmlog"), "--out",
+                        str(tmp_path / "replayed"), "--speed", "2", "--robot-size", "0.5"],
+                       env=bus.env | {"TILTMAP_RUN_LCM_URL": bus.url}, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in FILES:
+        assert (tmp_path / "replayed" / name).is_file(), name
+    live = json.loads((out / "summary.json").read_text())
+    again = json.loads((tmp_path / "replayed" / "summary.json").read_text())
+    # the same scans through the same sync and map: the same map, up to the scans that arrived
+    # around the final snapshot (the laser streams on after the sweep)
+    assert abs(again["blocks"] - live["blocks"]) <= 0.03 * live["blocks"]
+    def major(summary):
+        return {p["label"] for p in summary["planes"] if p["inliers"] >= 200}
+    assert major(again) == major(live) and "floor" in major(live)
+
+
+def test_import_fuses_clouds_from_two_poses(tmp_path, bus):
+    import math
+
+    from tiltmap.cloud_io import write_pcd
+    from tiltmap.scene import rotation_rpy, synthetic_sweep
+    scene = Scene.load(paths.SCENES / "office.json")
+    args = []
+    for pan, name in ((0, "front.pcd"), (180, "back.ply")):
+        scans = synthetic_sweep(scene, -45, 15, 1.0, pan_deg=pan, noise_scale=1.0, seed=pan)
+        pts = np.concatenate([s["points"] for s in scans])
+        o = scans[0]["origins"][0]
+        local = (pts - o) @ rotation_rpy(0, 0, math.radians(pan))  # the sensor's own frame, in mm
+        if name.endswith(".pcd"):
+            write_pcd(tmp_path / name, local * 1000, origin=(0, 0, 0), mode="binary")
+        else:
+            head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(local)}\nproperty float x\n"
+                    "property float y\nproperty float z\nend_header\n")
+            (tmp_path / name).write_bytes(head.encode() + (local * 1000).astype("<f4").tobytes())
+        args += [str(tmp_path / name), "--pose", f"{o[0]},{o[1]},{o[2]},0,0,{pan}"]
+    r = subprocess.run([str(paths.REPO / "tiltmap"), "import", *args, "--units", "mm", "--min-range", "0.05",
+                        "--out", str(tmp_path / "out")], env=bus.env | {"TILTMAP_RUN_LCM_URL": bus.url},
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = tmp_path / "out"
+    planes = json.loads((out / "planes.json").read_text())
+    labels = [p["label"] for p in planes]
+    assert labels.count("floor") == 1 and labels.count("wall") >= 3
+    # both halves of the room are in one map: walls east and west of the robot
+    walls_x = [p["point"][0] for p in planes if p["label"] == "wall" and abs(p["normal"][0]) > 0.9]
+    assert walls_x and min(walls_x) < 0.3
+    classes = read_pgm(out / "nav_classes.pgm")
+    assert (classes == 1).sum() > 5000 and (classes == 3).sum() > 50  # the floor and the pit
+
+
+def test_import_refuses_a_truncated_file(tmp_path):
+    (tmp_path / "t.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n"
+                                     b"property float x\nproperty float y\nproperty float z\nend_header\n\0\0\0")
+    r = subprocess.run([str(paths.REPO / "tiltmap"), "import", str(tmp_path / "t.ply"), "--out",
+                        str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "truncated" in r.stderr

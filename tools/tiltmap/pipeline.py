@@ -209,10 +209,20 @@ def print_table(summary: dict, out: Path) -> None:
     if mem is not None:
         rows.append(("map server memory", f"{mem / 1024:.0f} KiB"))
     width = max(len(r[0]) for r in rows)
-    print(f"\ntiltmap run -> {out}")
+    print(f"\ntiltmap -> {out}")
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
     print("  files: " + ", ".join(sorted(p.name for p in out.iterdir() if p.is_file())))
+
+
+def fresh_run_dir(out: Path) -> Path:
+    """DIR/run for the ptys and the map server's checkpoints, emptied: a new run starts from an empty
+    map (restoring a checkpoint is for a server restarted within one run)."""
+    import shutil
+    run_dir = out / "run"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    return run_dir
 
 
 def bus_url(explicit: str | None) -> str:
@@ -248,7 +258,7 @@ def replay_to_outputs(log: Path, out: Path, speed: float = 1.0, overrides: list[
     listener = listen_outputs(url)
     supervisor = Supervisor(DEFAULT_CONFIG, overrides=list(overrides),
                             vars={"robot_size_mm": str(round(robot_size_m * 1000))},
-                            log_dir=out / "logs", lcm_url=url, only=stages, run_dir=out / "run")
+                            log_dir=out / "logs", lcm_url=url, only=stages, run_dir=fresh_run_dir(out))
     timings: dict[str, float] = {}
     try:
         t0 = time.monotonic()

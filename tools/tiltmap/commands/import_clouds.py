@@ -19,37 +19,73 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return values
 
 
-def register(sub) -> None:
-    p = sub.add_parser("import", help="map recorded point clouds (PCD, PLY, XYZ)",
-                       description="Feeds point clouds through the map server, planes and projection2d "
-                                   "and writes the same files as `tiltmap run`. --origin/--pose apply to "
-                                   "the cloud named just before them, or to every cloud when given first.")
-    p.add_argument("clouds", nargs="+", metavar="CLOUD", help="PCD (ascii/binary/binary_compressed), PLY or XYZ text")
+def option_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tiltmap import", add_help=False)
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--origin", action="append", default=[], type=lambda s: _floats(s, 3, "--origin"),
-                   help="sensor origin x,y,z of the cloud (in its own frame; default: the PCD VIEWPOINT, else 0,0,0)")
-    p.add_argument("--pose", action="append", default=[], type=lambda s: _floats(s, 6, "--pose"),
-                   help="pose x,y,z,roll,pitch,yaw (m, deg) of the cloud in the world")
     p.add_argument("--min-range", type=float, default=0.0, help="drop points closer than this to the origin (m)")
     p.add_argument("--max-range", type=float, default=math.inf, help="drop points farther than this (m)")
     p.add_argument("--units", choices=("mm", "cm", "m"), default="m", help="units of the files")
     p.add_argument("--level", action="store_true",
                    help="find the floor plane and rotate so that the floor is z = 0 and level")
-    p.add_argument("--up", default="0,0,1", type=lambda s: _floats(s, 3, "--up"),
+    p.add_argument("--up", default=(0.0, 0.0, 1.0), type=lambda s: _floats(s, 3, "--up"),
                    help="with --level: the sensor-frame direction that is roughly up (default 0,0,1; "
                         "most cameras: 0,-1,0)")
     p.add_argument("--robot-size", type=float, default=0.5, help="robot height for the 2D grid (m)")
     p.add_argument("--set", action="append", default=[], metavar="SVC.FIELD=VALUE", help="supervisor override")
     p.add_argument("--lcm-url", help="LCM URL (default: a private port on this host, ttl=0)")
+    return p
+
+
+PER_CLOUD = {"--origin": 3, "--pose": 6}
+FLAGS = {"--level"}
+
+
+def split_clouds(tokens: list[str]) -> tuple[list[dict], list[str]]:
+    """Clouds with their own --origin/--pose (given after the cloud's name, or before any cloud for
+    all of them), and the remaining options."""
+    clouds: list[dict] = []
+    defaults: dict = {}
+    rest: list[str] = []
+    k = 0
+    while k < len(tokens):
+        tok = tokens[k]
+        name, eq, value = tok.partition("=")
+        if name in PER_CLOUD:
+            if not eq:
+                if k + 1 >= len(tokens):
+                    raise argparse.ArgumentTypeError(f"{name} needs a value")
+                value = tokens[k + 1]
+                k += 1
+            target = clouds[-1] if clouds else defaults
+            target[name[2:]] = _floats(value, PER_CLOUD[name], name)
+        elif tok.startswith("--"):
+            rest.append(tok)
+            if not eq and tok not in FLAGS and k + 1 < len(tokens):
+                rest.append(tokens[k + 1])
+                k += 1
+        else:
+            clouds.append({"path": tok})
+        k += 1
+    for c in clouds:
+        for key, v in defaults.items():
+            c.setdefault(key, v)
+    return clouds, rest
+
+
+def register(sub) -> None:
+    options = option_parser()
+    p = sub.add_parser(
+        "import", help="map recorded point clouds (PCD, PLY, XYZ)",
+        usage="tiltmap import CLOUD [--origin X,Y,Z] [--pose X,Y,Z,ROLL,PITCH,YAW] [CLOUD ...] --out DIR [options]",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Feeds point clouds (PCD ascii/binary/binary_compressed, PLY, XYZ text) through the map "
+                    "server, planes and projection2d and writes the same files as `tiltmap run`.\n"
+                    "--origin (the sensor origin in the cloud's frame; default the PCD VIEWPOINT, else 0,0,0) "
+                    "and --pose (the cloud's pose in the world: x,y,z in m, roll,pitch,yaw in deg) apply to "
+                    "the cloud named just before them, or to every cloud when given before the first.\n\n"
+                    + options.format_help().split("\n", 2)[-1])
+    p.add_argument("items", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     p.set_defaults(func=main)
-
-
-def per_cloud(values: list, n: int, what: str) -> list:
-    if len(values) in (0, 1):
-        return [values[0] if values else None] * n
-    if len(values) != n:
-        raise ValueError(f"give {what} once for all clouds or once per cloud ({n}), not {len(values)} times")
-    return values
 
 
 def main(args: argparse.Namespace) -> int:
@@ -62,14 +98,21 @@ def main(args: argparse.Namespace) -> int:
     from ..supervisor import Supervisor, SupervisorError
 
     try:
-        origins = per_cloud(args.origin, len(args.clouds), "--origin")
-        poses = per_cloud(args.pose, len(args.clouds), "--pose")
+        specs, rest = split_clouds(args.items)
+    except argparse.ArgumentTypeError as e:
+        print(f"tiltmap import: {e}", file=sys.stderr)
+        return 2
+    args = option_parser().parse_args(rest)
+    try:
+        if not specs:
+            raise ValueError("no cloud given")
         clouds = []
-        for path, origin, pose in zip(args.clouds, origins, poses):
+        for spec in specs:
+            path = spec["path"]
             points, file_origin = read_cloud(path)
-            cloud = prepare_cloud(Path(path).name, points, file_origin, units=args.units, origin=origin,
-                                  pose=pose, min_range=args.min_range, max_range=args.max_range,
-                                  level=args.level, up_hint=args.up)
+            cloud = prepare_cloud(Path(path).name, points, file_origin, units=args.units,
+                                  origin=spec.get("origin"), pose=spec.get("pose"), min_range=args.min_range,
+                                  max_range=args.max_range, level=args.level, up_hint=args.up)
             print(f"tiltmap import: {path}: {len(cloud.points)} points, sensor at "
                   f"({cloud.origin[0]:.2f}, {cloud.origin[1]:.2f}, {cloud.origin[2]:.2f}) m", file=sys.stderr)
             clouds.append(cloud)
@@ -85,7 +128,8 @@ def main(args: argparse.Namespace) -> int:
     listener = pipeline.listen_outputs(url)
     variables = {"robot_size_mm": str(round(args.robot_size * 1000))}
     supervisor = Supervisor(pipeline.DEFAULT_CONFIG, overrides=args.set, vars=variables, log_dir=out / "logs",
-                            lcm_url=url, only=["mls_map", "planes", "projection2d"], run_dir=out / "run")
+                            lcm_url=url, only=["mls_map", "planes", "projection2d"],
+                            run_dir=pipeline.fresh_run_dir(out))
     timings = {}
     t0 = time.monotonic()
     try:
@@ -103,12 +147,16 @@ def main(args: argparse.Namespace) -> int:
                 seq += 1
                 sent += msg.npoints
                 pipeline.progress_bar(sent / max(total, 1), f"{sent} points")
-                time.sleep(0.002)  # pace the datagrams so the receiver's socket buffer keeps up
+                time.sleep(0.01)  # pace the datagrams (200 k points/s) so no receiver's socket buffer overflows
         sys.stderr.write("\n")
         timings["insert_s"] = time.monotonic() - t0
         t0 = time.monotonic()
         collected = pipeline.collect_outputs(listener, lambda ch, m: bus.publish(ch, m.encode()))
         timings["final_map_planes_grid_s"] = time.monotonic() - t0
+        lost = sent - collected.snapshot.points_inserted
+        if lost > 0:
+            print(f"tiltmap import: warning: the map server holds {collected.snapshot.points_inserted} of the "
+                  f"{sent} points sent ({lost} lost or rejected; see its heartbeat counters)", file=sys.stderr)
     except (pipeline.RunError, SupervisorError) as e:
         print(f"tiltmap import: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
         return 1
@@ -116,7 +164,7 @@ def main(args: argparse.Namespace) -> int:
         supervisor.stop()
         recorder.stop()
         listener.close()
-    params = {"clouds": args.clouds, "units": args.units, "level": args.level, "min_range": args.min_range,
+    params = {"clouds": [c["path"] for c in specs], "units": args.units, "level": args.level, "min_range": args.min_range,
               "max_range": args.max_range, "robot_size_m": args.robot_size}
     summary = pipeline.write_outputs(out, collected, log_path, params, timings)
     pipeline.print_table(summary, out)

@@ -45,8 +45,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    run_dir = out / "run"
-    run_dir.mkdir(exist_ok=True)
+    run_dir = pipeline.fresh_run_dir(out)
     url = pipeline.bus_url(args.lcm_url)
     variables = {"run_dir": str(run_dir), "noise_scale": str(args.noise_scale), "seed": str(args.seed),
                  "robot_size_mm": str(round(args.robot_size * 1000))}
