@@ -409,3 +409,26 @@ def test_two_hosts_external_service_is_awaited_not_started(bus, tmp_path, standi
     robot.send_signal(signal.SIGTERM)
     assert robot.wait(15) == 0
     assert marked_processes(marker) == []
+
+
+def test_services_die_with_a_sigkilled_supervisor(bus, tmp_path, standin, marker):
+    """Even SIGKILL of the supervisor (no chance to clean up) takes its services with it
+    (parent-death signal); restarted instances were started by the same thread."""
+    cfg = write_set(tmp_path, f"""
+        [plain]
+        command = "{command(standin, 'hb', 'plain', marker)}"
+        [stubborn]
+        command = "{command(standin, 'stubborn', 'stubborn', marker)}"
+        """)
+    hb = bus.listen({"HEARTBEAT": heartbeat_t})
+    sup = start_supervisor(bus, cfg, tmp_path)
+    c = sup_counters(wait_sup(hb, lambda c: c.get("services_ready") == 2))
+    os.kill(c["plain.pid"], signal.SIGKILL)
+    wait_sup(hb, lambda c: c["plain.restarts"] == 1 and c.get("services_ready") == 2, 5)
+    assert len(marked_processes(marker)) == 2
+    sup.kill()
+    sup.wait(5)
+    deadline = time.monotonic() + 3
+    while marked_processes(marker) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert marked_processes(marker) == []

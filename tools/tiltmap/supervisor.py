@@ -106,6 +106,38 @@ class ServiceRun:
     last_exit_code: int | None = None
     give_up_reason: str = ""
     stop_signal: int = signal.SIGTERM
+    start_requested: bool = False
+
+
+def _find_setpriv() -> str | None:
+    import shutil
+    path = shutil.which("setpriv")
+    if not path:
+        return None
+    try:
+        out = subprocess.run([path, "--help"], capture_output=True, text=True, timeout=5).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return path if "--pdeathsig" in out else None
+
+
+_SETPRIV = _find_setpriv()
+
+
+def _resolve_program(name: str, path: str, cwd: str) -> str:
+    """The executable a service runs, found as execvp would; OSError when there is none."""
+    import shutil
+    if "/" in name:
+        full = name if os.path.isabs(name) else os.path.join(cwd, name)
+        if not os.path.exists(full):
+            raise FileNotFoundError(errno.ENOENT, "No such file or directory", name)
+        if os.path.isdir(full) or not os.access(full, os.X_OK):
+            raise PermissionError(errno.EACCES, "Permission denied (not an executable file)", name)
+        return full
+    found = shutil.which(name, path=path)
+    if not found:
+        raise FileNotFoundError(errno.ENOENT, "No such file or directory (not on PATH)", name)
+    return found
 
 
 # --- /proc helpers -----------------------------------------------------------------------------
@@ -211,7 +243,8 @@ class Supervisor:
                     if heard and heard[0].state in spec.ready_states and time.monotonic() - heard[1] < 2.0:
                         self._mark_ready(run, time.monotonic())
                 else:
-                    self._spawn(run)
+                    run.start_requested = True  # the monitor thread starts it (see _spawn)
+                    self._cond.notify_all()
             ok, why = self._wait_service_ready(run, spec.ready_timeout_s, patient=spec.required)
             if ok:
                 pid = f"pid {run.pid}" if not spec.external else f"external, pid {self.heard[spec.ready_name][0].pid}"
@@ -337,7 +370,7 @@ class Supervisor:
         return env
 
     def _spawn(self, run: ServiceRun) -> None:
-        """Starts one instance (lock held)."""
+        """Starts one instance (lock held; monitor thread only, see the pdeathsig note below)."""
         spec = run.spec
         now = time.monotonic()
         run.starts += 1
@@ -346,12 +379,17 @@ class Supervisor:
         run.started_at = now
         run.ready_at = None
         stamp = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+        env = self._child_env(spec)
         with open(run.log_path, "ab") as log:
             log.write(f"--- supervisor: start #{run.starts} at {stamp}: {' '.join(spec.argv)}\n".encode())
             log.flush()
             try:
-                run.proc = subprocess.Popen(spec.argv, stdin=subprocess.DEVNULL, stdout=log,
-                                            stderr=subprocess.STDOUT, env=self._child_env(spec),
+                program = _resolve_program(spec.argv[0], env.get("PATH", os.defpath), spec.cwd)
+                # setpriv --pdeathsig: the service gets SIGKILL if the thread that started it (this
+                # monitor thread, alive until stop() is done) dies, even by SIGKILL
+                prefix = [_SETPRIV, "--pdeathsig", "KILL", "--"] if _SETPRIV else []
+                run.proc = subprocess.Popen(prefix + [program] + spec.argv[1:], stdin=subprocess.DEVNULL,
+                                            stdout=log, stderr=subprocess.STDOUT, env=env,
                                             cwd=spec.cwd, start_new_session=True, close_fds=True)
             except OSError as e:
                 # a missing or non-executable program: restarting cannot help, give up now
@@ -433,6 +471,9 @@ class Supervisor:
                     and not run.spec.external
                     and now - run.started_at >= run.spec.ready_delay_s):
                 self._mark_ready(run, now)
+            if run.start_requested and not self._stopping:
+                run.start_requested = False
+                self._spawn(run)
             if run.state == "backoff" and now >= run.next_start_at and not self._stopping:
                 self._spawn(run)
         if now - self._scan_last >= 0.5:
