@@ -384,6 +384,11 @@ class ViewerServer:
                 path = self.path.split("?", 1)[0]
                 if path == "/ws":
                     return self._websocket()
+                if path == "/favicon.ico":
+                    self.send_response(204)
+                    self.send_header("Content-Length", "0")
+                    self.end_headers()
+                    return None
                 rel = STATIC.get(path)
                 if rel is None:
                     return self._send(404, b"not found\n", "text/plain")
