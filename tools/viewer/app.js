@@ -18,7 +18,13 @@ const GRID_NAMES = ['unknown', 'free', 'obstacle', 'negative'];
 
 // ------------------------------------------------------------------ three.js scene
 const container = document.getElementById('view');
-const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+let renderer;
+try {
+  renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+} catch (e) {
+  document.getElementById('mapinfo').textContent = `WebGL is not available in this browser (${e.message})`;
+  throw e;
+}
 renderer.setPixelRatio(window.devicePixelRatio || 1);
 renderer.setSize(window.innerWidth, window.innerHeight);
 renderer.setClearColor(0xeef0f3);
