@@ -1,0 +1,91 @@
+"""Load (issue 9): tools/tiltmap/loadgen.py publishes POINTS at 1, 2, 5, 10 x the device rate
+(682 points x 10 Hz) and beyond (20, 40 x) into the map server, and LASER_SCAN at 10 x into sync.
+Per stage: throughput, p50/p99 latency from publication to the snapshot / POINTS that reflect it,
+dropped messages (at the receiver, by sequence numbers; the server's overload counters), memory
+(VmRSS) over time.  Under overload a stage must drop the oldest work and count it, and its memory
+must stay bounded."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).with_name("reliability")))
+import metrics  # noqa: E402
+
+from tiltmap import loadgen, paths  # noqa: E402
+
+SECONDS = 3.0
+
+
+def _need(name):
+    if not paths.binary(name).exists():
+        pytest.skip(f"{name} not built")
+
+
+def _record(r: loadgen.StageResult):
+    for line in r.lines():
+        name, _, rest = line.partition(": ")
+        v, _, unit = rest.partition(" ")
+        try:
+            metrics.record(name, float(v), unit)
+        except ValueError:
+            pass
+
+
+def test_map_server_under_points_load(bus, tmp_path):
+    _need("tiltmap-mls-map")
+    mls = bus.spawn([paths.binary("tiltmap-mls-map"), "--config", paths.REPO / "services/mls_map/mls_map.toml",
+                     "--set", f"checkpoint_dir={tmp_path}/ckpt", "--set", "snapshot_period_s=0.2",
+                     "--set", "queue_max_scans=200"], "mls_map")
+    cnt = loadgen.heartbeat_counters(bus.url, "mls_map")
+    time.sleep(1.5)
+    results = {}
+    try:
+        for x in (1, 2, 5, 10, 20, 40):
+            r = loadgen.run_points(bus.url, x, SECONDS, mls.pid, counters_of=cnt)
+            results[x] = r
+            _record(r)
+            assert mls.poll() is None, f"mls_map died at {x} x:\n{bus.log_of(mls)[-2000:]}"
+    finally:
+        cnt.receiver.close()
+    limit = max(r.achieved for r in results.values())
+    metrics.record("load.mls_map.limit", round(limit), "points/s")
+    metrics.record("load.mls_map.limit_x_device", round(limit / loadgen.DEVICE_POINTS_S, 2), "x")
+    # the device rate and twice it: everything in, nothing lost, reflected in < 2 s
+    for x in (1, 2):
+        r = results[x]
+        assert r.dropped == 0, r
+        assert r.reflected >= 0.95 * r.sent, r
+        assert r.achieved > 0.8 * r.offered, r
+        assert r.p99_ms < 2000, r
+    # overload: whatever is not inserted is counted, and memory stays bounded (the queue holds
+    # 200 scans of 682 points: ~6 MB)
+    r = results[40]
+    inserted_share = r.achieved / r.offered
+    if inserted_share < 0.9:
+        assert r.dropped > 0, f"overloaded ({inserted_share:.2f} of the offered rate inserted) without a drop counted: {r}"
+    peaks = [res.rss_peak_mb for res in results.values()]
+    assert max(peaks) < 300, peaks
+    assert results[40].rss_peak_mb < results[1].rss_peak_mb + 150, peaks
+
+
+def test_sync_under_scan_load(bus):
+    _need("tiltmap-sync")
+    sync = bus.spawn([paths.binary("tiltmap-sync"), "--config", paths.REPO / "services/sync/sync.toml",
+                      "--set", "robot_pos_x=2000", "--set", "robot_pos_y=3000"], "sync")
+    cnt = loadgen.heartbeat_counters(bus.url, "sync")
+    time.sleep(1.5)
+    try:
+        r = loadgen.run_scans(bus.url, 10, SECONDS, sync.pid, counters_of=cnt)
+    finally:
+        cnt.receiver.close()
+    _record(r)
+    assert sync.poll() is None, bus.log_of(sync)[-2000:]
+    # 100 scans/s of 682 readings: sync keeps up or counts what it drops
+    assert r.reflected > 0, f"sync placed no scan: {r}\n{bus.log_of(sync)[-1500:]}"
+    counted = sum(int(v.split()[0]) for k, v in r.extra.items() if k != "points_out_per_s")
+    assert r.dropped <= 0.05 * r.sent or counted >= 0.5 * r.dropped, r
+    assert r.rss_peak_mb < 200, r
