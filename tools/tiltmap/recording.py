@@ -17,6 +17,7 @@ import select
 import signal
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 from urllib.parse import urlparse
@@ -85,11 +86,19 @@ class Recorder:
         self.url = url or default_lcm_url()
         self.proc: subprocess.Popen | None = None
         self._err = None
+        # A tap on the same channels adds up the bytes lcm-logger must write for what it heard
+        # (28 + channel + data per event), so stop() can wait for the file to hold all of it:
+        # lcm-logger drops what its write thread has not written yet when it is told to quit.
+        self._tap_bytes = 0
+        self._tap_quit = threading.Event()
+        self._tap_thread: threading.Thread | None = None
+        self._expected_base = 0
 
     def start(self, timeout: float = 5.0) -> "Recorder":
         """Returns once lcm-logger listens (its socket is bound to the bus port), so nothing
         published after start() is missed."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._start_tap()
         self._err = tempfile.TemporaryFile()
         argv = [str(lcm_tool("lcm-logger")), "-f", "-l", self.url, "-c", self.regex, str(self.path)]
         self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=self._err, stderr=self._err,
@@ -103,12 +112,38 @@ class Recorder:
                 time.sleep(0.3)  # no socket to watch for (file:// or memq:// URLs): a fixed delay
                 break
             if port in _bound_udp_ports(self.proc.pid):
+                time.sleep(0.02)  # bound, then it joins the group
                 break
             if time.monotonic() > deadline:
                 self.stop()
                 raise RecorderError(f"lcm-logger does not listen on {self.url} after {timeout:g} s")
             time.sleep(0.02)
+        self._expected_base = self._file_size() - self._tap_bytes
         return self
+
+    def _start_tap(self) -> None:
+        tap = lcm.LCM(self.url)
+
+        def on(channel: str, data: bytes) -> None:
+            self._tap_bytes += 28 + len(channel.encode()) + len(data)
+
+        tap.subscribe(self.regex, on)
+
+        def loop() -> None:
+            fd = tap.fileno()
+            while not self._tap_quit.is_set():
+                r, _, _ = select.select([fd], [], [], 0.05)
+                if r:
+                    tap.handle()
+
+        self._tap_thread = threading.Thread(target=loop, name="recorder-tap", daemon=True)
+        self._tap_thread.start()
+
+    def _file_size(self) -> int:
+        try:
+            return self.path.stat().st_size
+        except OSError:
+            return 0
 
     def _stderr(self) -> str:
         if not self._err:
@@ -131,7 +166,12 @@ class Recorder:
         while quiet < 2 and time.monotonic() < deadline:
             quiet = quiet + 1 if _bound_udp_ports(self.proc.pid).get(port, 0) == 0 else 0
             time.sleep(0.02)
-        time.sleep(0.05)  # from the socket to the logger's write queue
+        # then until the file holds every byte the tap heard (the logger flushes every 100 ms)
+        deadline = time.monotonic() + max(timeout, 3.0)
+        while self._file_size() < self._expected_base + self._tap_bytes and time.monotonic() < deadline:
+            if not self.running():
+                break
+            time.sleep(0.02)
 
     def stop(self, timeout: float = 5.0) -> int:
         """Drains the socket, then SIGINT (lcm-logger writes what it holds and closes the file);
@@ -147,6 +187,9 @@ class Recorder:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(2)
         code = self.proc.returncode
+        self._tap_quit.set()
+        if self._tap_thread:
+            self._tap_thread.join(timeout=1)
         if self._err:
             self._err.close()
             self._err = None
