@@ -222,3 +222,29 @@ def test_multihost_files_split_the_pipeline(tmp_path):
     assert robot.supervisor["name"] != base.supervisor["name"]
     started_here = {s.name for s in robot.services} | {s.name for s in base.services if not s.external}
     assert started_here == {"laser_driver", "ptu_driver", "sync", "mls_map", "planes", "projection2d", "nav"}
+
+
+def test_status_table_merges_supervisor_and_service_heartbeats():
+    from tiltmap.supervisor import format_table, status_rows
+    from tiltmap_lcm import heartbeat_t
+
+    def hb(name, state, counters, pid, age_s):
+        m = heartbeat_t()
+        m.name, m.state, m.pid, m.utime = name, state, pid, int((1000.0 - age_s) * 1e6)
+        m.counter_names, m.counter_values, m.ncounters = list(counters), list(counters.values()), len(counters)
+        return m
+
+    sup = hb("supervisor", "ready", {"a.state": 2, "a.restarts": 1, "a.pid": 42, "b.state": 3, "b.restarts": 4,
+                                     "b.pid": 0, "services_ready": 1, "services_failed": 0}, 7, 0.2)
+    latest = {"supervisor": sup, "a": hb("a", "degraded", {"scans_in": 5, "rejected": 2}, 42, 0.4),
+              "lone": hb("lone", "ready", {"x": 1}, 99, 2.5)}
+    rows = {r["name"]: r for r in status_rows(latest, now_s=1000.0)}
+    assert rows["a"]["state"] == "ready:degraded" and rows["a"]["restarts"] == 1 and rows["a"]["pid"] == 42
+    assert rows["a"]["age_s"] == pytest.approx(0.4) and rows["a"]["counters"] == {"scans_in": 5, "rejected": 2}
+    assert rows["b"]["state"] == "backoff" and rows["b"]["pid"] is None and rows["b"]["age_s"] is None
+    assert rows["lone"]["supervised_by"] is None and rows["lone"]["state"] == "ready"
+    assert rows["supervisor"]["counters"] == {"services_ready": 1, "services_failed": 0}
+    lines = format_table(list(rows.values())).splitlines()
+    assert lines[0].split() == ["SERVICE", "STATE", "PID", "RESTARTS", "HEARTBEAT", "COUNTERS"]
+    assert lines[2].split() == ["a", "ready:degraded", "42", "1", "0.4", "s", "ago", "scans_in=5", "rejected=2"]
+    assert lines[4].split()[:6] == ["lone", "ready", "99", "-", "2.5", "s"]

@@ -771,6 +771,8 @@ def status_rows(latest: dict[str, heartbeat_t], now_s: float | None = None) -> l
             r["pid"] = hb.pid
         if r["state"] == "-":
             r["state"] = hb.state
+        elif hb.state not in ("ready", r["state"]):
+            r["state"] = f"{r['state']}:{hb.state}"  # e.g. ready:degraded (its own word)
     return list(rows.values())
 
 
