@@ -45,51 +45,33 @@ def scene_vars(scene: Path) -> dict[str, str]:
             "robot_angle_deg": str(math.degrees(s.robot[2]))}
 
 
-class ServiceSet:
-    """One supervised service set on `url` with its own run directory."""
+class Client:
+    """Sweeps and map requests on a bus, from anywhere (the multi-host observer uses it alone)."""
 
-    def __init__(self, url: str, workdir: Path, scene: Path = OFFICE, overrides: list[str] = (),
-                 noise_scale: float = 0.0, seed: int = 1, config: Path = SERVICES_TOML,
-                 only: list[str] | None = None, extra_vars: dict | None = None):
-        from tiltmap.supervisor import Supervisor
+    def __init__(self, url: str):
         self.url = url
-        self.workdir = Path(workdir)
-        self.run_dir = self.workdir / "run"
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        variables = {"run_dir": str(self.run_dir), "noise_scale": str(noise_scale), "seed": str(seed)}
-        variables.update(scene_vars(scene))
-        variables.update(extra_vars or {})
-        kwargs = dict(overrides=list(overrides), vars=variables, log_dir=self.workdir / "logs",
-                      lcm_url=url, run_dir=self.run_dir)
-        if only is not None:
-            kwargs["only"] = only
-        self.sup = Supervisor(config, **kwargs)
         self.listener = Listener(url, {"SWEEP_STATUS": sweep_status_t, "MLS_SNAPSHOT": mls_snapshot_t,
                                        "PLANES": plane_list_t, "NAV_GRID": nav_grid_t,
                                        "HEARTBEAT": heartbeat_t})
         self.lc = lcm.LCM(url)
 
-    def start(self):
-        self.sup.start()
-        return self
-
-    def stop(self):
-        try:
-            self.sup.stop()
-        finally:
-            self.listener.close()
+    def close(self):
+        self.listener.close()
 
     def publish(self, channel, msg):
         self.lc.publish(channel, msg.encode())
 
-    def pid_of(self, name: str) -> int | None:
-        for row in self.sup.status():
-            if row["name"] == name:
-                return row["pid"]
-        return None
+    def wait_heartbeats(self, names, timeout: float = 60.0) -> set:
+        """Waits until every name has sent a heartbeat in state ready; returns the missing ones."""
+        t_end = time.monotonic() + timeout
+        while True:
+            with self.listener.cond:
+                ready = {m.name for m in self.listener.messages["HEARTBEAT"] if m.state == "ready"}
+            missing = set(names) - ready
+            if not missing or time.monotonic() > t_end:
+                return missing
+            time.sleep(0.2)
 
-    def row(self, name: str) -> dict:
-        return next(r for r in self.sup.status() if r["name"] == name)
 
     # ---------------------------------------------------------------- sweeps
     def request_sweep(self, tilt_init_deg=-30.0, tilt_end_deg=0.0, tilt_inc_deg=0.5, pan_deg=0.0) -> int:
@@ -161,6 +143,46 @@ class ServiceSet:
             time.sleep(0.01)
         return None
 
+
+class ServiceSet(Client):
+    """One supervised service set on `url` with its own run directory."""
+
+    def __init__(self, url: str, workdir: Path, scene: Path = OFFICE, overrides: list[str] = (),
+                 noise_scale: float = 0.0, seed: int = 1, config: Path = SERVICES_TOML,
+                 only: list[str] | None = None, extra_vars: dict | None = None):
+        from tiltmap.supervisor import Supervisor
+        self.url = url
+        self.workdir = Path(workdir)
+        self.run_dir = self.workdir / "run"
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        variables = {"run_dir": str(self.run_dir), "noise_scale": str(noise_scale), "seed": str(seed)}
+        variables.update(scene_vars(scene))
+        variables.update(extra_vars or {})
+        kwargs = dict(overrides=list(overrides), vars=variables, log_dir=self.workdir / "logs",
+                      lcm_url=url, run_dir=self.run_dir)
+        if only is not None:
+            kwargs["only"] = only
+        self.sup = Supervisor(config, **kwargs)
+        Client.__init__(self, url)
+
+    def start(self):
+        self.sup.start()
+        return self
+
+    def stop(self):
+        try:
+            self.sup.stop()
+        finally:
+            self.listener.close()
+
+    def pid_of(self, name: str) -> int | None:
+        for row in self.sup.status():
+            if row["name"] == name:
+                return row["pid"]
+        return None
+
+    def row(self, name: str) -> dict:
+        return next(r for r in self.sup.status() if r["name"] == name)
 
 def cells(snapshot: mls_snapshot_t) -> set[tuple[int, int]]:
     from tiltmap.snapshot import decode_snapshot
