@@ -432,3 +432,10 @@ def test_services_die_with_a_sigkilled_supervisor(bus, tmp_path, standin, marker
     while marked_processes(marker) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert marked_processes(marker) == []
+
+
+def test_status_on_a_silent_bus_says_so(bus):
+    out = subprocess.run([SUPERVISE, "status", "--lcm-url", bus.url, "--listen-s", "0.5"], capture_output=True,
+                         text=True, timeout=10)
+    assert out.returncode == 1
+    assert f"no heartbeat on HEARTBEAT within 0.5 s ({bus.url})" in out.stderr
