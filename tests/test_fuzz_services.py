@@ -15,6 +15,7 @@ summary / stderr, file:line) goes to the reliability report.
 
 The sanitized binaries are not part of `make setup`; build them with
   cmake -S . -B build/sanitize -G Ninja -DTILTMAP_SANITIZE=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+        -DCMAKE_CXX_COMPILER_LAUNCHER=$PWD/tests/reliability/sanitize-cxx \
         -DLCM_PREFIX=$(.venv/bin/python -m tiltmap.paths lcm_prefix)
   cmake --build build/sanitize --target tiltmap-sync tiltmap-mls-map tiltmap-planes tiltmap-projection2d tiltmap-nav
 or set TILTMAP_FUZZ_BUILD=1 to let this file build them.  Findings are xfail (so CI stays green
@@ -80,7 +81,8 @@ def _maybe_build():
     b = REPO / "build" / "sanitize"
     if not (b / "build.ninja").exists():
         subprocess.run(["flock", lock, "cmake", "-S", REPO, "-B", b, "-G", "Ninja", "-DTILTMAP_SANITIZE=ON",
-                        "-DCMAKE_BUILD_TYPE=RelWithDebInfo", f"-DLCM_PREFIX={prefix}"], check=True,
+                        "-DCMAKE_BUILD_TYPE=RelWithDebInfo", f"-DLCM_PREFIX={prefix}",
+                        f"-DCMAKE_CXX_COMPILER_LAUNCHER={REPO / 'tests/reliability/sanitize-cxx'}"], check=True,
                        capture_output=True)
     targets = [v[0] for v in SERVICES.values()] + ["tiltmap-fuzz-decoders"]
     for t in targets:   # one at a time: a missing or broken stage does not stop the others
