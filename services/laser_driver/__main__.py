@@ -30,11 +30,11 @@ def params_from(config: Config, args) -> LaserParams:
         interval=config.get("interval", 0, int),
         mode=mode,
         command_timeout_s=config.get("command_timeout_s", 0.3, float),
-        tm_round_trips=config.get("tm_round_trips", 40, int),
+        tm_round_trips=config.get("tm_round_trips", 150, int),
         stall_timeout_s=config.get("stall_timeout_s", 1.0, float),
         backoff_min_s=config.get("backoff_min_s", 0.2, float),
         backoff_max_s=config.get("backoff_max_s", 2.0, float),
-        latency_frames=config.get("latency_frames", 30, int),
+        latency_frames=config.get("latency_frames", 100, int),
     )
 
 
@@ -54,6 +54,7 @@ def main(argv=None) -> int:
         print(e, file=sys.stderr)
         return 2
     service = Service("laser_driver", config)
+    service.state = "starting"                 # "ready" once the sensor streams
     channel = config.get("laser_channel", "LASER_SCAN", str)
     seq = [0]
 

@@ -26,11 +26,11 @@ class LaserParams:
     interval: int = 0
     mode: str = "md"                 # "md" streaming, "gd" polling
     command_timeout_s: float = 0.3
-    tm_round_trips: int = 40
+    tm_round_trips: int = 150
     stall_timeout_s: float = 1.0
     backoff_min_s: float = 0.2
     backoff_max_s: float = 2.0
-    latency_frames: int = 30
+    latency_frames: int = 100
 
 
 def host_ms() -> float:

@@ -54,12 +54,14 @@ def offset_from_round_trips(samples: list[tuple[float, float, int]]) -> tuple[fl
 
 class ScanTiming:
     def __init__(self, nominal_period_ms: float = 100.0, fit_window: int = 600,
-                 envelope_block: int = 20, envelope_blocks: int = 30, latency_frames: int = 30):
+                 envelope_block: int = 20, envelope_blocks: int = 30, latency_frames: int = 100,
+                 min_slope_blocks: int = 5):
         self.nominal_period_ms = nominal_period_ms
         self.fit_window = fit_window
         self.envelope_block = envelope_block
         self.envelope_blocks = envelope_blocks
         self.latency_frames = latency_frames
+        self.min_slope_blocks = min_slope_blocks
         self.unwrap = Unwrapper()
         self.theta0: float | None = None
         self.reset()
@@ -142,14 +144,19 @@ class ScanTiming:
     def _refit(self) -> None:
         """Envelope line through the block minima and the latency against the TM offset, both
         with the current stamp fit (which improves as the stream goes on)."""
-        if len(self.envelope) < 3 or len(self.early) < self.latency_frames:
+        if len(self.envelope) < 2:
             return
         ds = np.array([self.d_of_n(n) for n, _ in self.envelope])
         es = np.array([a for _, a in self.envelope]) - ds
         ref = ds.mean()
-        b = float(((ds - ref) * (es - es.mean())).sum() / max(((ds - ref) ** 2).sum(), 1e-9))
-        if abs(b) > 1e-3:                               # |drift| > 1000 ppm: not a clock, ignore
-            return
+        b = 0.0
+        if len(self.envelope) >= self.min_slope_blocks:
+            # a slope from a short baseline amplifies the minima's scatter: wait for ~10 s of blocks
+            b = float(((ds - ref) * (es - es.mean())).sum() / max(((ds - ref) ** 2).sum(), 1e-9))
+            if abs(b) > 1e-3:                           # |drift| > 1000 ppm: not a clock, ignore
+                return
+        else:
+            ds, es = ds[-3:], es[-3:]                   # offset only, from the latest blocks
         a = float(np.min(es - b * (ds - ref)))          # the line touches the lowest minimum
         # latency: the early frames' excess over the TM offset (carried by the drift to each frame)
         self.latency = min(arr - self.d_of_n(n) - self.theta0 - b * (self.d_of_n(n) - self.d_cal)

@@ -50,6 +50,7 @@ def main(argv=None) -> int:
         print(e, file=sys.stderr)
         return 2
     service = Service("ptu_driver", config)
+    service.state = "starting"                 # "ready" once the unit is initialised
     ch = {k: config.get(f"{k.lower()}_channel", k, str)
           for k in ("PTU_COMMAND", "PTU_STATE", "PTU_MOTION", "ERRORS")}
 
