@@ -9,14 +9,24 @@
 namespace tiltmap::planes {
 namespace {
 
-// First and second moments of a set of points: enough for a covariance.
+// First and second moments of a set of points (the upper triangle only): enough for a covariance.
 struct Moments {
-  double n = 0;       // points
+  double n = 0;  // points
   int blocks = 0;
-  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-  Eigen::Matrix3d outer = Eigen::Matrix3d::Zero();
-  void add(const Moments& m) { n += m.n; blocks += m.blocks; sum += m.sum; outer += m.outer; }
-  void add_point(const Eigen::Vector3d& p) { n += 1; sum += p; outer += p * p.transpose(); }
+  double s[3] = {0, 0, 0};
+  double q[6] = {0, 0, 0, 0, 0, 0};  // xx, xy, xz, yy, yz, zz
+  inline void add(const Moments& m) {
+    n += m.n;
+    blocks += m.blocks;
+    for (int a = 0; a < 3; ++a) s[a] += m.s[a];
+    for (int a = 0; a < 6; ++a) q[a] += m.q[a];
+  }
+  void add_point(const Eigen::Vector3d& p) {
+    n += 1;
+    for (int a = 0; a < 3; ++a) s[a] += p[a];
+    q[0] += p.x() * p.x(); q[1] += p.x() * p.y(); q[2] += p.x() * p.z();
+    q[3] += p.y() * p.y(); q[4] += p.y() * p.z(); q[5] += p.z() * p.z();
+  }
 };
 
 // The points a block stands for: its mean, or the bottom, middle and top of a vertical span.
@@ -37,8 +47,14 @@ Moments block_moments(const Block& b) {
 // middle one (0 for a perfect plane; scale-free, so a wall's tall spans do not make it look flat).  Returns false for a degenerate set (a line or a point).
 bool pca_normal(const Moments& m, Eigen::Vector3d& normal, double& flatness) {
   if (m.n < 3) return false;
-  Eigen::Vector3d mean = m.sum / m.n;
-  Eigen::Matrix3d cov = m.outer / m.n - mean * mean.transpose();
+  const Eigen::Vector3d mean(m.s[0] / m.n, m.s[1] / m.n, m.s[2] / m.n);
+  Eigen::Matrix3d cov;
+  cov(0, 0) = m.q[0] / m.n - mean.x() * mean.x();
+  cov(0, 1) = cov(1, 0) = m.q[1] / m.n - mean.x() * mean.y();
+  cov(0, 2) = cov(2, 0) = m.q[2] / m.n - mean.x() * mean.z();
+  cov(1, 1) = m.q[3] / m.n - mean.y() * mean.y();
+  cov(1, 2) = cov(2, 1) = m.q[4] / m.n - mean.y() * mean.z();
+  cov(2, 2) = m.q[5] / m.n - mean.z() * mean.z();
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
   es.computeDirect(cov);
   const Eigen::Vector3d& ev = es.eigenvalues();  // ascending

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <random>
+#include <unordered_set>
 
 #include <Eigen/Eigenvalues>
 
@@ -93,6 +94,112 @@ bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members
   point = c - nn * nn.dot(c - mean);
   normal = nn;
   return true;
+}
+
+// The least-squares fit again on its core: blocks whose residual is within 2.5 robust sigmas
+// (MAD).  Edge blocks that mix a surface with its side (a table top's rim) then do not tilt it.
+// A horizontal surface is fitted on its interior (patches whose four neighbour cells hold
+// patches of the same plane) when it has one: the MLS blends a rim's side hits into its patches.
+void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Vector3d>& normals,
+                   const std::vector<int>& all, Eigen::Vector3d& point, Eigen::Vector3d& normal) {
+  std::vector<int> members = all;
+  if (!blocks.empty() && !all.empty() && std::fabs(normal.z()) > 0.7) {
+    std::unordered_set<int64_t> cells;
+    auto key = [](int64_t i, int64_t j) { return (i << 32) ^ (j & 0xffffffffLL); };
+    for (int k : all) cells.insert(key(blocks[k].i, blocks[k].j));
+    std::vector<int> interior;
+    for (int k : all) {
+      const Block& b = blocks[k];
+      if (cells.count(key(int64_t(b.i) + 1, b.j)) && cells.count(key(int64_t(b.i) - 1, b.j)) &&
+          cells.count(key(b.i, int64_t(b.j) + 1)) && cells.count(key(b.i, int64_t(b.j) - 1)))
+        interior.push_back(k);
+    }
+    if (interior.size() >= std::max<size_t>(10, all.size() / 3)) members = interior;
+  }
+  if (!fit_plane(blocks, members, point, normal)) return;
+  // The core: members whose own normal is within 2 deg of the members' median normal and that lie
+  // on the median plane of that normal.  More than half of a surface's blocks are interior blocks
+  // with good normals, so the rim (blocks that blend a surface with its side) cannot move it.
+  {
+    std::vector<double> comp[3];
+    for (int k : members) {
+      Eigen::Vector3d n = normals[k].dot(normal) < 0 ? Eigen::Vector3d(-normals[k]) : normals[k];
+      for (int a = 0; a < 3; ++a) comp[a].push_back(n[a]);
+    }
+    auto median_of = [](std::vector<double>& v) {
+      std::nth_element(v.begin(), v.begin() + long(v.size() / 2), v.end());
+      return v[v.size() / 2];
+    };
+    Eigen::Vector3d nm(median_of(comp[0]), median_of(comp[1]), median_of(comp[2]));
+    if (nm.norm() > 0.5) {
+      nm.normalize();
+      const double cos2 = std::cos(2.0 * 3.14159265358979323846 / 180.0);
+      std::vector<double> offsets;
+      for (int k : members) offsets.push_back(nm.dot(blocks[k].centre()));
+      std::vector<double> tmp = offsets;
+      const double off = median_of(tmp);
+      std::vector<double> dev;
+      for (double o : offsets) dev.push_back(std::fabs(o - off));
+      tmp = dev;
+      const double band = std::max(0.004, 2.5 * 1.4826 * median_of(tmp));
+      std::vector<int> core;
+      for (size_t q = 0; q < members.size(); ++q)
+        if (dev[q] <= band && std::fabs(normals[members[q]].dot(nm)) >= cos2) core.push_back(members[q]);
+      Eigen::Vector3d p = point, n = nm;
+      if (core.size() >= std::max<size_t>(10, members.size() / 4) && fit_plane(blocks, core, p, n)) {
+        point = p;
+        normal = n;
+        members.clear();  // done: skip the consensus below
+      }
+    }
+  }
+  if (members.empty()) {
+    Eigen::Vector3d c = Eigen::Vector3d::Zero();
+    for (int k : all) c += blocks[k].centre();
+    c /= double(all.size());
+    point = c - normal * normal.dot(c - point);
+    return;
+  }
+  // Tight consensus: of a few planes through three members (and the least-squares one), the one
+  // with most members within `tight`; the least-squares fit on those.  A third of biased rim blocks
+  // cannot tilt it, as they do a plain least-squares fit.
+  const double tight = 0.004;
+  auto within = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& n, std::vector<int>* out) {
+    int count = 0;
+    for (int k : members)
+      if (std::fabs(n.dot(blocks[k].centre() - p)) <= tight) {
+        ++count;
+        if (out) out->push_back(k);
+      }
+    return count;
+  };
+  Eigen::Vector3d best_p = point, best_n = normal;
+  int best = within(point, normal, nullptr);
+  std::mt19937_64 rng(members.size());
+  for (int trial = 0; trial < 48 && members.size() >= 3; ++trial) {
+    const Eigen::Vector3d a = blocks[members[rng() % members.size()]].centre();
+    const Eigen::Vector3d b = blocks[members[rng() % members.size()]].centre();
+    const Eigen::Vector3d c = blocks[members[rng() % members.size()]].centre();
+    Eigen::Vector3d n = (b - a).cross(c - a);
+    if (n.norm() < 1e-6) continue;
+    n.normalize();
+    if (std::fabs(n.dot(normal)) < 0.98) continue;  // far from the surface's attitude
+    if (n.dot(normal) < 0) n = -n;
+    int count = within(a, n, nullptr);
+    if (count > best) { best = count; best_p = a; best_n = n; }
+  }
+  std::vector<int> core;
+  within(best_p, best_n, &core);
+  Eigen::Vector3d p = best_p, n = best_n;
+  if (core.size() >= 3 && fit_plane(blocks, core, p, n)) {
+    point = p;
+    normal = n;
+  }
+  // The plane's point is the barycentre of all its inliers, projected on the refit plane.
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  for (int k : all) c += blocks[k].centre();
+  c /= double(all.size());
+  point = c - normal * normal.dot(c - point);
 }
 
 // The largest group of inliers connected through cells at most `gap` cells apart.
@@ -321,7 +428,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     }
     if (opt.split_components) members = largest_component(blocks, members, r);
     if (int(members.size()) < tau) continue;  // a candidate that falls apart is not a plane
-    fit_plane(blocks, members, plane.point, plane.normal);
+    refit_trimmed(blocks, normals, members, plane.point, plane.normal);
     std::sort(members.begin(), members.end());
     plane.inliers = members;
     for (int k : members) assigned[k] = 1;
@@ -343,6 +450,28 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
                }), live.end());
     rebuild();
   }
+
+  // One surface can come out twice, once from vertical blocks and once from patches (a far wall
+  // whose sparse scan lines left single-hit patches on it): coplanar planes become one.
+  const double cos_merge = std::cos(opt.max_angle_rad / 3);
+  for (bool merged = true; merged;) {
+    merged = false;
+    for (size_t a = 0; a < result.planes.size() && !merged; ++a)
+      for (size_t b = a + 1; b < result.planes.size() && !merged; ++b) {
+        Plane& pa = result.planes[a];
+        Plane& pb = result.planes[b];
+        if (std::fabs(pa.normal.dot(pb.normal)) < cos_merge) continue;
+        if (std::fabs(pa.normal.dot(pb.point - pa.point)) > eps / 2 || std::fabs(pb.normal.dot(pa.point - pb.point)) > eps / 2)
+          continue;
+        pa.inliers.insert(pa.inliers.end(), pb.inliers.begin(), pb.inliers.end());
+        std::sort(pa.inliers.begin(), pa.inliers.end());
+        if (pb.inliers.size() > pa.inliers.size() / 2 && !pb.vertical_blocks) pa.vertical_blocks = false;
+        refit_trimmed(blocks, normals, pa.inliers, pa.point, pa.normal);
+        result.planes.erase(result.planes.begin() + long(b));
+        merged = true;
+      }
+  }
+  for (size_t k = 0; k < result.planes.size(); ++k) result.planes[k].id = int(k);
 
   // Orientation: horizontal planes face the sensor height, vertical ones the blocks' centroid
   // (inside the room); then extents, RMS and labels.

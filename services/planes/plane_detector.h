@@ -32,7 +32,7 @@ struct PlaneOptions {
   double probability = 0.99;                                      // probability
   int radius_cells = 3;                                           // radius (cells)
   double cell_size_m = 0.05;                                      // cell_size (mm)
-  int min_inliers = 40;          // τ: the smallest plane worth extracting (blocks)
+  int min_inliers = 50;          // τ: the smallest plane worth extracting (blocks)
   int batch = 8;                 // candidates drawn between acceptance tests (the thesis' t)
   int64_t max_candidates = 50000;  // safety cap on candidates per snapshot
   bool similar_normal_test = true;  // false: the original test against every remaining block

@@ -100,7 +100,7 @@ PlaneOptions options_from_config(const Config& c) {
   o.probability = c.get_double("planes.probability", 0.99);
   o.radius_cells = int(c.get_int("planes.radius", 3));
   o.cell_size_m = c.get_double("planes.cell_size", 50.0) / 1000.0;
-  o.min_inliers = int(c.get_int("planes.min_inliers", 40));
+  o.min_inliers = int(c.get_int("planes.min_inliers", 50));
   o.batch = int(c.get_int("planes.batch", 8));
   o.max_candidates = c.get_int("planes.max_candidates", 50000);
   o.similar_normal_test = c.get_bool("planes.similar_normal_test", true);

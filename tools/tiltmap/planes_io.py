@@ -226,12 +226,13 @@ def face_block_counts(scene, blocks: dict[str, np.ndarray], tol: float = 0.03) -
 
 
 def plane_face_errors(plane: dict, face) -> tuple[float, float]:
-    """(normal error in degrees, offset error in m) of a found plane against a true face."""
+    """(normal error in degrees, offset error in m) of a found plane against a true face.  The offset
+    error is measured where the plane is (its point, the inliers' barycentre, to the face's plane),
+    so a small tilt far from the origin does not read as an offset."""
     n = np.asarray(plane["normal"], float)
     n = n / np.linalg.norm(n)
     cos = float(np.clip(abs(n @ face.normal), 0, 1))
-    s = 1.0 if n @ face.normal >= 0 else -1.0
-    return math.degrees(math.acos(cos)), abs(s * float(n @ np.asarray(plane["point"])) - face.offset)
+    return math.degrees(math.acos(cos)), abs(float(face.normal @ np.asarray(plane["point"], float)) - face.offset)
 
 
 def judge(scene, blocks: dict[str, np.ndarray], planes: list[dict], min_blocks: int = 50,
