@@ -22,9 +22,10 @@ namespace {
 
 tp::ProjectionParams params_from(const tiltmap::Config& c) {
   tp::ProjectionParams p;
-  p.robot_size_m = c.get_double("projection2d.robot_size", 500.0) / 1000.0;
-  p.step_height_m = c.get_double("projection2d.step_height", 100.0) / 1000.0;
-  p.floor_z_m = c.get_double("projection2d.floor_z", 0.0) / 1000.0;
+  // DESIGN §7 names at the top level (the supervisor passes --set robot_size=...).
+  p.robot_size_m = c.get_double("robot_size", 500.0) / 1000.0;
+  p.step_height_m = c.get_double("step_height", 100.0) / 1000.0;
+  p.floor_z_m = c.get_double("floor_z", 0.0) / 1000.0;
   p.scan_gap_cells = static_cast<int>(c.get_int("projection2d.scan_gap", 4));
   std::string rule = c.get_string("projection2d.traversable", "ignore");
   if (rule == "ignore") p.traversable = tp::TraversableRule::kIgnore;

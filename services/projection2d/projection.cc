@@ -15,8 +15,8 @@ bool map_has_traversable_flags(const tiltmap_lcm::mls_block_list_t& m) {
   return false;
 }
 
-constexpr int8_t kUntraversableMark = 4;  // a support without the TRAVERSABLE flag (pass 1 -> 3)
-constexpr int8_t kGrazingMark = 5;        // no support, beams down to the floor band (pass 3 -> 4)
+constexpr CellClass kUntraversableMark = static_cast<CellClass>(4);  // a support without the TRAVERSABLE flag (pass 1 -> 3)
+constexpr CellClass kGrazingMark = static_cast<CellClass>(5);       // no support, beams down to the floor band (pass 3 -> 4)
 
 // Pass 4: the gaps between scan lines.  Far from the sensor the lines of one sweep lie several
 // cells apart on the floor and on a table top.  A grazing cell (beams down to the floor band, no
@@ -228,7 +228,7 @@ void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams
       // is a grazing floor between scan lines; otherwise the floor was not seen.
       const float lo = seen[x];
       const int8_t no_floor = lo < deep ? kNegative : (lo <= support_max ? kGrazingMark : kUnknown);
-      out[x] = c0 == kObstacle ? kObstacle : (s == s ? on_floor : no_floor);
+      out[x] = c0 == kObstacle ? int8_t{kObstacle} : (s == s ? on_floor : no_floor);
     }
   }
   if (y_lo <= y_hi && x_lo <= x_hi) close_scan_gaps(g, p, support_max, deep, x_lo, x_hi, y_lo, y_hi);

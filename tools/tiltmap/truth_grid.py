@@ -41,9 +41,12 @@ class GridGeometry:
 
 
 def physical_classes(scene, geom: GridGeometry, robot_size: float, step_height: float,
-                     floor_z: float = 0.0, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(classes[iy, ix], support[iy, ix]) from the scene's boxes, ignoring what can be seen."""
+                     floor_z: float = 0.0, t: float | None = None,
+                     offset: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """(classes[iy, ix], support[iy, ix]) from the scene's boxes at the cell centres (moved by
+    `offset` m), ignoring what can be seen."""
     gx, gy = geom.centres()
+    gx, gy = gx + offset[0], gy + offset[1]
     iv = scene.vertical_intervals(np.column_stack([gx.ravel(), gy.ravel()]), t)  # (N, nboxes, 2)
     lo, hi = iv[:, :, 0], iv[:, :, 1]
     with np.errstate(invalid="ignore"):
@@ -102,6 +105,23 @@ def observe(scans: list[dict], geom: GridGeometry, sample_m: float | None = None
     z_max[~np.isfinite(z_max)] = np.nan
     shape = (geom.height, geom.width)
     return SweepObservation(z_min.reshape(shape), z_max.reshape(shape), hits.reshape(shape))
+
+
+def boundary_obstacles(scene, geom: GridGeometry, robot_size: float, step_height: float,
+                       floor_z: float = 0.0, t: float | None = None) -> np.ndarray:
+    """Cells an obstacle touches only along their border (a wall face exactly on a cell edge): the
+    hits on that face fall in this cell or its neighbour by rounding, so either class is right."""
+    edge = geom.resolution / 2 + 1e-6
+    touched = np.zeros((geom.height, geom.width), dtype=bool)
+    for dx, dy in ((edge, 0), (-edge, 0), (0, edge), (0, -edge), (edge, edge), (-edge, edge), (edge, -edge),
+                   (-edge, -edge)):
+        touched |= physical_classes(scene, geom, robot_size, step_height, floor_z, t, (dx, dy))[0] == OBSTACLE
+    return touched & (physical_classes(scene, geom, robot_size, step_height, floor_z, t)[0] != OBSTACLE)
+
+
+def judged(truth: np.ndarray, got: np.ndarray, ambiguous: np.ndarray) -> np.ndarray:
+    """The truth to score `got` against: on an ambiguous border cell an obstacle is right too."""
+    return np.where(ambiguous & (got == OBSTACLE) & (truth != UNKNOWN), OBSTACLE, truth).astype(np.int8)
 
 
 def truth_classes(scene, geom: GridGeometry, obs: SweepObservation, robot_size: float, step_height: float,

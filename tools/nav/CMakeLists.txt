@@ -1,0 +1,13 @@
+# tools/nav: MRPT's own navigation on the bus (planner + reactive navigator on NAV_GRID).
+find_package(mrpt-nav REQUIRED)
+find_package(mrpt-maps REQUIRED)
+
+add_library(tiltmap_nav STATIC nav_core.cc)
+target_include_directories(tiltmap_nav PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(tiltmap_nav PUBLIC mrpt::nav mrpt::maps)
+
+add_executable(tiltmap-nav-offline nav_offline.cc)
+target_link_libraries(tiltmap-nav-offline PRIVATE tiltmap_nav)
+
+add_executable(tiltmap-nav main.cc)
+target_link_libraries(tiltmap-nav PRIVATE tiltmap_nav tiltmap_projection2d tiltmap_common)
