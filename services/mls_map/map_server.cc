@@ -34,6 +34,8 @@ Options options_from_config(const Config& c) {
   if (!(o.max_abs_z_m > 0 && o.max_abs_z_m <= 32.0)) throw ConfigError("max_abs_z must be in (0, 32000] mm");
   o.max_range_m = c.get_double("max_range", 30000.0) / 1000.0;
   o.carve_margin_sigmas = c.get_double("carve_margin_sigmas", 3.0);
+  o.carve_margin_cells = c.get_double("carve_margin_cells", 0.5);
+  o.vertical_carve_radius_cells = c.get_double("vertical_carve_radius_cells", 0.25);
   o.min_sigma_z_m = c.get_double("min_sigma_z", 2.0) / 1000.0;
   o.traversable_step_m = c.get_double("traversable_step", 100.0) / 1000.0;
   o.traversable_neighbours = static_cast<int32_t>(c.get_int("traversable_neighbours", 5));

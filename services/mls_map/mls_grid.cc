@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <limits>
 
 #include "ray_traversal.h"
 
@@ -20,6 +21,7 @@ const char* reject_name(Reject r) {
 
 MlsGrid::MlsGrid(const Options& options) : opt_(options) {
   inv_cell_ = 1.0 / opt_.cell_size_m;
+  vertical_radius_ = static_cast<float>(opt_.vertical_carve_radius_cells * opt_.cell_size_m);
   min_cell_i_ = -static_cast<int64_t>(opt_.growth_cells);
   min_cell_j_ = -static_cast<int64_t>(opt_.growth_cells);
   max_cell_i_ = static_cast<int64_t>(opt_.length_of_grid) + opt_.growth_cells;
@@ -33,8 +35,6 @@ void MlsGrid::clear() {
   dir_.clear();
   dir_.shrink_to_fit();
   dir_ti0_ = dir_tj0_ = dir_ni_ = dir_nj_ = 0;
-  touched_i0_ = touched_j0_ = 0;
-  touched_i1_ = touched_j1_ = -1;
   blocks_.clear();
   blocks_.shrink_to_fit();
   free_head_ = kNone;
@@ -81,8 +81,7 @@ void MlsGrid::grow_directory(int64_t ti, int64_t tj) {
   dir_nj_ = tj1 - tj0;
 }
 
-Cell& MlsGrid::touch(int64_t i, int64_t j) {
-  const int64_t ti = i >> kTileBits, tj = j >> kTileBits;
+Cell* MlsGrid::tile_cells(int64_t ti, int64_t tj) {
   int64_t a = ti - dir_ti0_, b = tj - dir_tj0_;
   if (a < 0 || b < 0 || a >= dir_ni_ || b >= dir_nj_) {
     grow_directory(ti, tj);
@@ -93,17 +92,13 @@ Cell& MlsGrid::touch(int64_t i, int64_t j) {
   if (tile == kNone) {
     tile = static_cast<int32_t>(cells_.size() / kTileCells);
     cells_.resize(cells_.size() + kTileCells);
-    if (touched_i1_ < touched_i0_) {
-      touched_i0_ = touched_i1_ = i;
-      touched_j0_ = touched_j1_ = j;
-    }
   }
-  touched_i0_ = std::min(touched_i0_, i);
-  touched_i1_ = std::max(touched_i1_, i);
-  touched_j0_ = std::min(touched_j0_, j);
-  touched_j1_ = std::max(touched_j1_, j);
-  const size_t local = static_cast<size_t>((i & (kTileSide - 1)) | ((j & (kTileSide - 1)) << kTileBits));
-  return cells_[static_cast<size_t>(tile) * kTileCells + local];
+  return &cells_[static_cast<size_t>(tile) * kTileCells];
+}
+
+Cell& MlsGrid::touch(int64_t i, int64_t j) {
+  Cell* base = tile_cells(i >> kTileBits, j >> kTileBits);
+  return base[local_index(i, j)];
 }
 
 const Cell* MlsGrid::cell(int64_t i, int64_t j) const {
@@ -114,12 +109,30 @@ const Cell* MlsGrid::cell(int64_t i, int64_t j) const {
 }
 
 bool MlsGrid::touched_range(int64_t& i0, int64_t& j0, int64_t& i1, int64_t& j1) const {
-  if (touched_i1_ < touched_i0_) return false;
-  i0 = touched_i0_;
-  j0 = touched_j0_;
-  i1 = touched_i1_;
-  j1 = touched_j1_;
-  return true;
+  // Computed when asked (snapshots), so the insertion loop does not pay for it per cell.
+  bool any = false;
+  for (int64_t b = 0; b < dir_nj_; ++b) {
+    for (int64_t a = 0; a < dir_ni_; ++a) {
+      const int32_t tile = dir_[static_cast<size_t>(b * dir_ni_ + a)];
+      if (tile == kNone) continue;
+      const Cell* base = &cells_[static_cast<size_t>(tile) * kTileCells];
+      for (int k = 0; k < kTileCells; ++k) {
+        if (base[k].head == kNone && !base[k].observed()) continue;
+        const int64_t i = ((dir_ti0_ + a) << kTileBits) + (k & (kTileSide - 1));
+        const int64_t j = ((dir_tj0_ + b) << kTileBits) + (k >> kTileBits);
+        if (!any) {
+          i0 = i1 = i;
+          j0 = j1 = j;
+          any = true;
+        }
+        i0 = std::min(i0, i);
+        i1 = std::max(i1, i);
+        j0 = std::min(j0, j);
+        j1 = std::max(j1, j);
+      }
+    }
+  }
+  return any;
 }
 
 int32_t MlsGrid::new_block() {
@@ -149,7 +162,7 @@ size_t MlsGrid::memory_bytes() const {
 
 // ------------------------------------------------------------------------------------ insertion
 float MlsGrid::carve_margin(float variance) const {
-  return static_cast<float>(std::max(0.5 * opt_.cell_size_m,
+  return static_cast<float>(std::max(opt_.carve_margin_cells * opt_.cell_size_m,
                                      opt_.carve_margin_sigmas * std::sqrt(static_cast<double>(variance))));
 }
 
@@ -188,21 +201,67 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   }
   const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
   const double t_stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;
-  int64_t n = traverse_cells(fox, foy, fpx, fpy, [&](int64_t i, int64_t j, double t0, double t1) {
-    Cell& c = touch(i, j);
-    const bool end_cell = (i == ie && j == je);
-    float za = oz + static_cast<float>(t0) * seg_dz;
-    float zb = end_cell ? pz : oz + static_cast<float>(t1) * seg_dz;
-    const int16_t lo = to_mm_lo(std::min(za, zb)), hi = to_mm_hi(std::max(za, zb));
-    if (lo < c.observed_lo_mm) c.observed_lo_mm = lo;
-    if (hi > c.observed_hi_mm) c.observed_hi_mm = hi;
-    if (c.head != kNone && t0 < t_stop) {
-      const float zc = oz + static_cast<float>(std::min(t1, t_stop)) * seg_dz;
-      carve_cell(c, std::min(za, zc), std::max(za, zc), end_cell, pz);
+  // The traversal of ray_traversal.h, specialised: the tile is looked up only when the ray enters
+  // another one, heights are tracked in mm along the ray, nothing is allocated.
+  int64_t i = static_cast<int64_t>(std::floor(fox)), j = static_cast<int64_t>(std::floor(foy));
+  const double ddx = fpx - fox, ddy = fpy - foy;
+  const double inf = std::numeric_limits<double>::infinity();
+  const int step_i = ddx > 0 ? 1 : -1, step_j = ddy > 0 ? 1 : -1;
+  const double delta_i = ddx != 0 ? 1.0 / std::fabs(ddx) : inf, delta_j = ddy != 0 ? 1.0 / std::fabs(ddy) : inf;
+  double next_i = ddx > 0 ? (static_cast<double>(i) + 1 - fox) * delta_i
+                : ddx < 0 ? (fox - static_cast<double>(i)) * delta_i : inf;
+  double next_j = ddy > 0 ? (static_cast<double>(j) + 1 - foy) * delta_j
+                : ddy < 0 ? (foy - static_cast<double>(j)) * delta_j : inf;
+  const int64_t n = std::llabs(ie - i) + std::llabs(je - j);
+  // mm + 32768 keeps every height positive (|z| <= 30 m), so truncation is floor.
+  const float oz_mm = oz * 1000.0f + 32768.0f, dz_mm = seg_dz * 1000.0f, pz_mm = pz * 1000.0f + 32768.0f;
+  double t_enter = 0.0;
+  float z_enter_mm = oz_mm;
+  const float hole_pad = static_cast<float>(opt_.cell_size_m) / 8.0f;
+  const RayLine line = RayLine::of(o, p);
+  int64_t tile_i = INT64_MIN, tile_j = INT64_MIN;
+  Cell* base = nullptr;
+  for (int64_t k = 0;; ++k) {
+    const bool last = k == n;
+    bool along_i = false;
+    double t_exit = 1.0;
+    if (!last) {
+      // Branch-free: which side is left first is a coin toss on diagonal rays, and a
+      // mispredicted branch per cell would cost more than the rest of the step.
+      along_i = (j == je) | ((i != ie) & (next_i <= next_j));
+      t_exit = std::max(t_enter, std::min(along_i ? next_i : next_j, 1.0));
     }
-    return true;
-  });
-  stats_.cells_traversed += n;
+    const float z_exit_mm = last ? pz_mm : oz_mm + static_cast<float>(t_exit) * dz_mm;
+    const int64_t ti = i >> kTileBits, tj = j >> kTileBits;
+    if (ti != tile_i || tj != tile_j) {
+      base = tile_cells(ti, tj);
+      tile_i = ti;
+      tile_j = tj;
+    }
+    Cell& c = base[local_index(i, j)];
+    const int lo = static_cast<int>(std::min(z_enter_mm, z_exit_mm)) - 32768;
+    const int hi = static_cast<int>(std::max(z_enter_mm, z_exit_mm)) - 32767;
+    if (lo < c.observed_lo_mm) c.observed_lo_mm = static_cast<int16_t>(lo);
+    if (hi > c.observed_hi_mm) c.observed_hi_mm = static_cast<int16_t>(hi);
+    if (c.head != kNone && t_enter < t_stop) {
+      const float za = oz + static_cast<float>(t_enter) * seg_dz;
+      const float zc = oz + static_cast<float>(std::min(t_exit, t_stop)) * seg_dz;
+      const float zl = std::min(za, zc), zh = std::max(za, zc);
+      // Most cells hold only a floor far below the beam: skip the call when the lowest block
+      // starts above the hole or is a patch below the ray's span.
+      const Block& first = blocks_[static_cast<size_t>(c.head)];
+      if (first.bottom <= zh + hole_pad && !(first.next == kNone && first.kind() == kHorizontal && first.z < zl))
+        carve_cell(c, zl, zh, last, pz, line);
+    }
+    if (last) break;
+    t_enter = t_exit;
+    z_enter_mm = z_exit_mm;
+    i += along_i ? step_i : 0;
+    j += along_i ? 0 : step_j;
+    next_i += along_i ? delta_i : 0.0;
+    next_j += along_i ? 0.0 : delta_j;
+  }
+  stats_.cells_traversed += n + 1;
   // A block is a height estimate: what the point tells about z is the beam's variance projected
   // on z (a wall hit by a level beam knows its height far better than its range), plus a floor
   // for the beam's angular spread.
@@ -215,7 +274,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
 }
 
 // The ray's span [zl, zh] in this cell opens a hole of diameter cell/4 (DESIGN §5).
-void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz) {
+void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, const RayLine& ray) {
   const float cs = static_cast<float>(opt_.cell_size_m);
   const float pad = cs / 8.0f;
   const float hl = zl - pad, hh = zh + pad;
@@ -247,7 +306,7 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz) {
       }
       continue;
     }
-    if (b.top < hl) {
+    if (b.top < hl || !ray.passes_near(b.x, b.y, vertical_radius_)) {
       prev = bi;
       bi = b.next;
       continue;
@@ -471,13 +530,13 @@ bool MlsGrid::traversable(int64_t i, int64_t j, const Block& b) const {
   return n >= opt_.traversable_neighbours;
 }
 
-bool MlsGrid::ray_consistent(const Beam& beam) const {
+int MlsGrid::ray_check(const Beam& beam) const {
   const float* o = beam.origin;
   const float* p = beam.point;
   const double dx = static_cast<double>(p[0]) - o[0], dy = static_cast<double>(p[1]) - o[1],
                dz = static_cast<double>(p[2]) - o[2];
   const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
-  if (!(len > 0) || !std::isfinite(len)) return false;
+  if (!(len > 0) || !std::isfinite(len)) return 3;
   const double back = len > opt_.boundary_epsilon_m ? 1.0 - opt_.boundary_epsilon_m / len : 1.0;
   const double fox = (o[0] - opt_.origin_x_m) * inv_cell_, foy = (o[1] - opt_.origin_y_m) * inv_cell_;
   const double fpx = fox + back * dx * inv_cell_, fpy = foy + back * dy * inv_cell_;
@@ -485,6 +544,7 @@ bool MlsGrid::ray_consistent(const Beam& beam) const {
   const float cs = static_cast<float>(opt_.cell_size_m);
   const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
   const double t_stop = 1.0 - carve_margin(beam.variance) / (back * len);
+  const RayLine line = RayLine::of(o, p);
   bool free_ok = true, end_ok = false;
   traverse_cells(fox, foy, fpx, fpy, [&](int64_t i, int64_t j, double t0, double t1) {
     const Cell* c = cell(i, j);
@@ -501,8 +561,9 @@ bool MlsGrid::ray_consistent(const Beam& beam) const {
     for (int32_t k = c->head; k != kNone; k = block(k).next) {
       const Block& b = block(k);
       if (end_cell && b.distance(pz) < cs) continue;
-      const bool occupied = b.kind() == kHorizontal ? (zl <= b.z && b.z <= zh)
-                                                    : (b.bottom <= zh && b.top >= zl);
+      const bool occupied = b.kind() == kHorizontal
+                                ? (zl <= b.z && b.z <= zh)
+                                : (b.bottom <= zh && b.top >= zl && line.passes_near(b.x, b.y, vertical_radius_));
       if (occupied) {
         free_ok = false;
         return false;
@@ -510,7 +571,7 @@ bool MlsGrid::ray_consistent(const Beam& beam) const {
     }
     return true;
   });
-  return free_ok && end_ok;
+  return !free_ok ? 2 : !end_ok ? 1 : 0;
 }
 
 }  // namespace tiltmap::mls

@@ -61,7 +61,12 @@ struct Options {
   double max_abs_z_m = 30.0;      // points and origins beyond |z| are rejected
   double max_range_m = 30.0;      // rays longer than this are rejected
   double min_sigma_z_m = 0.002;     // floor of a hit's height uncertainty (beam width, angle)
-  double carve_margin_sigmas = 3.0;   // the carve stops max(cell/2, k·σ) short of the hit
+  double carve_margin_sigmas = 3.0;   // the carve stops max(m·cell, k·σ) short of the hit
+  double carve_margin_cells = 0.5;
+  // A vertical block sits where its hits are (its mean x, y), not all over its cell: a beam cuts
+  // it only when it passes within this distance of that point (horizontally), so a beam grazing
+  // a wall inside the wall's cells does not eat the wall.
+  double vertical_carve_radius_cells = 0.25;
   double traversable_step_m = 0.10;   // Triebel: a neighbour patch within this height
   int32_t traversable_neighbours = 5; // ... in at least this many of the 8 neighbours
   // A point exactly on a cell boundary belongs to the cell on the sensor's side (the surface ends
@@ -86,6 +91,20 @@ struct Beam {
   float origin[3];
   float point[3];
   float variance;
+};
+
+// A beam's horizontal line, for the distance of a block's position to it.
+struct RayLine {
+  float ox, oy, ux, uy;  // origin, unit horizontal direction (0, 0 for a plumb beam)
+  static RayLine of(const float o[3], const float p[3]) {
+    const float dx = p[0] - o[0], dy = p[1] - o[1], n = std::sqrt(dx * dx + dy * dy);
+    return n > 1e-9f ? RayLine{o[0], o[1], dx / n, dy / n} : RayLine{o[0], o[1], 0.0f, 0.0f};
+  }
+  bool passes_near(float x, float y, float radius) const {
+    const float rx = x - ox, ry = y - oy;
+    const float d = (ux == 0.0f && uy == 0.0f) ? std::sqrt(rx * rx + ry * ry) : std::fabs(rx * uy - ry * ux);
+    return d <= radius;
+  }
 };
 
 class MlsGrid {
@@ -125,7 +144,10 @@ class MlsGrid {
   void merge(const MlsGrid& other);
 
   // The ray-consistency measure of one beam against the current map.
-  bool ray_consistent(const Beam& beam) const;
+  bool ray_consistent(const Beam& beam) const { return ray_check(beam) == 0; }
+  // 0 consistent, 1 no block at the hit in the end cell, 2 a traversed cell occupied in the
+  // beam's band, 3 a degenerate beam.
+  int ray_check(const Beam& beam) const;
 
   static int16_t to_mm_lo(double z);
   static int16_t to_mm_hi(double z);
@@ -139,17 +161,21 @@ class MlsGrid {
   std::vector<Cell> cells_;
   std::vector<int32_t> dir_;
   int64_t dir_ti0_ = 0, dir_tj0_ = 0, dir_ni_ = 0, dir_nj_ = 0;
-  int64_t touched_i0_ = 0, touched_j0_ = 0, touched_i1_ = -1, touched_j1_ = -1;
   std::vector<Block> blocks_;
   int32_t free_head_ = kNone;
   size_t live_blocks_ = 0;
 
   Cell& touch(int64_t i, int64_t j);
+  Cell* tile_cells(int64_t ti, int64_t tj);  // allocates the tile on first touch
+  static size_t local_index(int64_t i, int64_t j) {
+    return static_cast<size_t>((i & (kTileSide - 1)) | ((j & (kTileSide - 1)) << kTileBits));
+  }
   int32_t tile_of(int64_t ti, int64_t tj) const;
   void grow_directory(int64_t ti, int64_t tj);
   int32_t new_block();
   void free_block(int32_t index);
-  void carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz);
+  void carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, const RayLine& ray);
+  float vertical_radius_ = 0.0125f;
   void add_point(Cell& c, float px, float py, float pz, float variance);
   void fuse_block(Cell& c, const Block& incoming);
   static void kalman(Block& b, float px, float py, float pz, float variance);

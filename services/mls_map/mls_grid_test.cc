@@ -61,7 +61,8 @@ TEST(MlsGrid, WallBecomesOneVerticalBlock) {
   ASSERT_NE(g.cell(20, 0), nullptr);
   EXPECT_TRUE(g.cell(20, 0)->observed());
   EXPECT_EQ(g.cell(20, 0)->observed_lo_mm, 0);
-  EXPECT_EQ(g.cell(20, 0)->observed_hi_mm, 1000);
+  EXPECT_GE(g.cell(20, 0)->observed_hi_mm, 1000);  // rounded outwards, by at most 1 mm
+  EXPECT_LE(g.cell(20, 0)->observed_hi_mm, 1001);
   EXPECT_FALSE(g.cell(41, 0)->observed());
   EXPECT_FALSE(g.cell(20, 1)->observed());
 }

@@ -1,7 +1,9 @@
 #include "replay.h"
 
 #include <chrono>
+#include <ctime>
 #include <cstdio>
+#include <cstdlib>
 #include <vector>
 
 #include <lcm/lcm-cpp.hpp>
@@ -15,19 +17,35 @@
 namespace tiltmap::mls {
 namespace {
 
+// CPU time of this thread (s): on a shared machine the wall clock also counts other processes.
+double thread_cpu_s() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
 struct Scan {
   std::vector<Beam> beams;
 };
 
 double consistency(const MlsGrid& grid, const std::vector<Scan>& scans, int holdout, bool held_out_only) {
-  int64_t ok = 0, n = 0;
+  int64_t ok = 0, n = 0, why[4] = {0, 0, 0, 0};
   for (size_t s = 0; s < scans.size(); ++s) {
     if (held_out_only && (holdout <= 1 || s % static_cast<size_t>(holdout) != 0)) continue;
     for (const Beam& b : scans[s].beams) {
       ++n;
-      ok += grid.ray_consistent(b);
+      const int r = grid.ray_check(b);
+      ok += r == 0;
+      if (r && std::getenv("MLS_WHY_FILE") && !held_out_only) {
+        static FILE* f = std::fopen(std::getenv("MLS_WHY_FILE"), "w");
+        std::fprintf(f, "%d %zu %f %f %f %f %f %f\n", r, s, b.origin[0], b.origin[1], b.origin[2], b.point[0], b.point[1], b.point[2]);
+      }
+      ++why[r & 3];
     }
   }
+  if (std::getenv("MLS_WHY"))
+    std::fprintf(stderr, "consistency: %lld beams, end missing %lld, traversed occupied %lld\n",
+                 static_cast<long long>(n), static_cast<long long>(why[1]), static_cast<long long>(why[2]));
   return n ? static_cast<double>(ok) / static_cast<double>(n) : 0.0;
 }
 
@@ -79,10 +97,10 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
   for (const auto& s : scans) npoints += static_cast<int64_t>(s.beams.size());
 
   MlsGrid grid(options);
-  auto t0 = std::chrono::steady_clock::now();
+  const double t0 = thread_cpu_s();
   for (const auto& s : scans)
     for (const Beam& b : s.beams) grid.insert(b.origin, b.point, b.variance);
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double seconds = thread_cpu_s() - t0;
   const int64_t rejected = grid.stats().rejected_nonfinite + grid.stats().rejected_variance +
                            grid.stats().rejected_bounds + grid.stats().rejected_range;
 
