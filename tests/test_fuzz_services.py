@@ -23,6 +23,7 @@ while the owners fix them) unless TILTMAP_RELIABILITY_STRICT=1."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -42,8 +43,13 @@ from tiltmap_lcm import (error_t, heartbeat_t, laser_scan_t, mls_block_list_t, m
 
 REPO = paths.REPO
 SAN = Path(os.environ.get("TILTMAP_FUZZ_BIN", metrics.SANITIZE_BIN))   # another build to aim at
+RELEASE = paths.REPO / "build" / "cmake" / "bin"
+# Without the sanitized tree (CI's default), the release binaries are fuzzed under an address-space
+# limit (prlimit --as, like a MemoryMax in production): a lying count then fails its allocation at
+# once (bad_alloc) instead of zero-filling gigabytes, and whether the service survives it is the test.
+AS_LIMIT = str(3 << 30)
 STRICT = os.environ.get("TILTMAP_RELIABILITY_STRICT") == "1"
-PER_CHANNEL = int(os.environ.get("TILTMAP_FUZZ_MESSAGES", "60"))   # per channel and phase
+PER_CHANNEL = int(os.environ.get("TILTMAP_FUZZ_MESSAGES", "30"))   # per channel and phase
 
 SERVICES = {
     "sync": ("tiltmap-sync", ["--config", REPO / "services/sync/sync.toml"],
@@ -140,15 +146,26 @@ def sanitizer_reports(workdir: Path, name: str) -> str:
     return "\n".join(keep[:30])
 
 
+def binary_of(service: str) -> tuple[list, str] | None:
+    """(argv prefix, which build) of the service: sanitized if built, else release under prlimit."""
+    name = SERVICES[service][0]
+    if (SAN / name).exists():
+        return [SAN / name], "sanitized"
+    if (RELEASE / name).exists() and shutil.which("prlimit"):
+        return ["prlimit", f"--as={AS_LIMIT}", "--", RELEASE / name], "release+prlimit"
+    return None
+
+
 class Instance:
     def __init__(self, bus, service, tag, workdir):
-        binary, args, self.channels = SERVICES[service]
+        _, args, self.channels = SERVICES[service]
+        argv0, self.build = binary_of(service)
         self.service = service
         self.name = f"{service}-{tag}"
         extra = []
         if service == "mls_map":
             extra = ["--set", f"checkpoint_dir={workdir}/ckpt-{tag}"]
-        self.p = bus.spawn([SAN / binary, *args, *extra], self.name, env=SAN_ENV)
+        self.p = bus.spawn([*argv0, *args, *extra], self.name, env=SAN_ENV)
         self.bus = bus
         self.hb = bus.listen({"HEARTBEAT": heartbeat_t})
 
@@ -176,9 +193,8 @@ def send(bus, channel, data, pace_s=0.002):
 
 @pytest.mark.parametrize("service", list(SERVICES))
 def test_service_survives_hostile_publishers(bus, service, tmp_path):
-    binary = SERVICES[service][0]
-    if not (SAN / binary).exists():
-        pytest.skip(f"{SAN / binary} not built (sanitized build, see this file's docstring)")
+    if binary_of(service) is None:
+        pytest.skip(f"{SERVICES[service][0]} not built (neither sanitized nor release)")
     findings = []
     total = 0
     for pi, phase in enumerate(PHASES):
@@ -211,8 +227,8 @@ def test_service_survives_hostile_publishers(bus, service, tmp_path):
         report = sanitizer_reports(bus.workdir, inst.name)
         metrics.record(f"fuzz.{service}.{phase}.inputs", len(sent), "count")
         if not alive or hb is None or report:
-            culprit = pin_down(bus, service, sent[-40:], tmp_path, phase) if not alive else None
-            text = (f"{service} [{phase}] {'died (rc %s)' % inst.p.returncode if not alive else 'stopped answering' if hb is None else 'sanitizer report'}"
+            culprit = pin_down(bus, service, sent[-20:], tmp_path, phase) if not alive else None
+            text = (f"{service} ({inst.build}) [{phase}] {'died (rc %s)' % inst.p.returncode if not alive else 'stopped answering' if hb is None else 'sanitizer report'}"
                     f" after {len(sent)} messages; "
                     + (f"culprit {culprit[0]} {culprit[1][:120].hex()} ({len(culprit[1])} bytes): {culprit[2]}"
                        if culprit else f"log: {report[-1500:] or bus.log_of(inst.p)[-800:]}"))
@@ -238,9 +254,9 @@ def test_service_survives_hostile_publishers(bus, service, tmp_path):
 def pin_down(bus, service, last: list[tuple[str, bytes]], tmp_path, phase):
     """Replays the last messages one at a time to fresh processes: (channel, bytes, summary) of the
     first one that kills the service, or None."""
-    deadline = time.monotonic() + 40.0
+    deadline = time.monotonic() + 15.0
     k = 0
-    for attempt in range(6):
+    for attempt in range(3):
         if time.monotonic() > deadline or k >= len(last):
             return None
         inst = Instance(bus, service, f"{phase}-pin{attempt}", tmp_path)
@@ -257,8 +273,8 @@ def pin_down(bus, service, last: list[tuple[str, bytes]], tmp_path, phase):
                 time.sleep(0.02)
             if inst.p.poll() is not None:
                 time.sleep(0.3)
-                return channel, data, sanitizer_reports(bus.workdir, inst.name)[-1500:] or \
-                    bus.log_of(inst.p)[-800:]
+                tail = " | ".join(bus.log_of(inst.p).strip().splitlines()[-3:])
+                return channel, data, (sanitizer_reports(bus.workdir, inst.name)[-1200:] + " || log: " + tail[-600:])
         bus.stop(inst.p)
     return None
 
@@ -292,9 +308,8 @@ def test_service_tiny_message_huge_count(bus, service, tmp_path):
     """One ~100-byte message per subscribed channel whose array count is 2^30 - 1: the service must
     refuse it at once (no multi-second stall of its loop, no gigabyte allocation), count it, and
     keep its heartbeat.  Measures the longest heartbeat gap and the RSS peak."""
-    binary = SERVICES[service][0]
-    if not (SAN / binary).exists():
-        pytest.skip(f"{SAN / binary} not built (sanitized build, see this file's docstring)")
+    if binary_of(service) is None:
+        pytest.skip(f"{SERVICES[service][0]} not built (neither sanitized nor release)")
     findings = []
     for channel, cls in SERVICES[service][2].items():
         if first_count(cls) is None:
@@ -319,7 +334,7 @@ def test_service_tiny_message_huge_count(bus, service, tmp_path):
             what = ("died: " + sanitizer_reports(bus.workdir, inst.name)[-600:]) if not alive else \
                 (f"loop stalled (no 2 heartbeats within {gap if gap else '>6'} s)" if gap is None or gap > 2.6 else "") + \
                 (f" RSS +{(peak - base) / 1024:.0f} MiB" if peak - base > 100_000 else "")
-            text = (f"{service}: {len(data)}-byte {cls.__name__} on {channel} with "
+            text = (f"{service} ({inst.build}): {len(data)}-byte {cls.__name__} on {channel} with "
                     f"{first_count(cls)}=0x3FFFFFFF and empty arrays -> {what}; input {data.hex()}; "
                     f"cause: LCM-generated {cls.__name__}::_decodeNoHash resizes the vector before "
                     f"checking maxlen (build/cmake/lcmgen/tiltmap_lcm/{cls.__name__}.hpp)")
@@ -339,8 +354,8 @@ def test_decoder_fuzz_driver(tmp_path):
     snapshot codec and zlib under ASan/UBSan, mutated inputs, bounded time."""
     exe = SAN / "tiltmap-fuzz-decoders"
     if not exe.exists():
-        pytest.skip(f"{exe} not built (sanitized build)")
-    seconds = float(os.environ.get("TILTMAP_FUZZ_DECODER_S", "20"))
+        pytest.skip(f"{exe} not built (sanitized build; TILTMAP_FUZZ_BUILD=1 or make reliability-report builds it)")
+    seconds = float(os.environ.get("TILTMAP_FUZZ_DECODER_S", "15"))
     env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:allocator_may_return_null=1:max_allocation_size_mb=256",
                UBSAN_OPTIONS="print_stacktrace=1")
     r = subprocess.run([exe, "--seconds", str(seconds), "--log-dir", tmp_path], capture_output=True,

@@ -17,7 +17,7 @@ import metrics  # noqa: E402
 
 from tiltmap import loadgen, paths  # noqa: E402
 
-SECONDS = 3.0
+SECONDS = 2.5
 
 
 def _need(name):

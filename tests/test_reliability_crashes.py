@@ -158,34 +158,44 @@ def test_map_server_checkpoint_and_artefacts(bus, tmp_path):
     _soft(findings)
 
 
-@pytest.mark.parametrize("device", ["laser", "ptu"])
-def test_device_unplugged_mid_sweep(bus, tmp_path, device):
-    """devsim takes the device's pty away from t=5 s to t=6.5 s of its clock: the sweep started at
-    ~t=3 s must end DONE or FAILED with a message, and whatever it reports is not garbage."""
-    window = "5:6.5"
-    over = CKPT + [f'devsim.args=["--{device}-unplug","{window}"]']
-    s = H.ServiceSet(bus.url, tmp_path / device, overrides=over)
+def test_devices_unplugged_mid_sweep(bus, tmp_path):
+    """devsim takes the laser's pty away from t=5 s to t=6.5 s of its clock and the PTU's from
+    t=8.5 to 10 s: the sweep started at ~t=3 s must end DONE or FAILED with a message (then a
+    second sweep, after both are back, must be DONE), and the points it placed are not garbage."""
+    over = CKPT + ['devsim.args=["--laser-unplug","5:6.5","--ptu-unplug","8.5:10"]']
+    s = H.ServiceSet(bus.url, tmp_path / "unplug", overrides=over)
     pts = H.points_listener(bus.url)
     try:
         s.start()
         rid = s.request_sweep()
         final = s.wait_sweep(rid, timeout=60.0)
-        assert final is not None, f"{device} unplugged: the sweep neither finished nor failed in 60 s"
-        metrics.record(f"unplug.{device}.sweep_{'done' if final.state == sweep_status_t.DONE else 'failed'}", 1, "count")
+        assert final is not None, "devices unplugged: the sweep neither finished nor failed in 60 s"
+        metrics.record(f"unplug.sweep_{'done' if final.state == sweep_status_t.DONE else 'failed'}", 1, "count")
+        metrics.record("unplug.sweep_scans", int(final.scans), "count")
+        findings = []
+        if final.state == sweep_status_t.DONE and final.scans < 0.9 * 61:
+            findings.append(f"devices unplugged mid-sweep: SWEEP_STATUS DONE with {final.scans} of the 61 scans "
+                            f"of -30..0 deg at 0.5 deg (a hole in the sweep reported as success)")
+            metrics.finding("sync.unplug", findings[-1])
         if final.state == sweep_status_t.FAILED:
             assert final.message.strip(), "FAILED without a reason"
-            metrics.record(f"unplug.{device}.message", 1, "count", text=final.message)
-        # not garbage: the points of this sweep are in the room (office: 0..8 x 0..6 m, 0..3 m high,
-        # a few cm of slack) and finite
+            metrics.record("unplug.failed_message", 1, "count", text=final.message)
+            time.sleep(3.0)                       # both devices are back by now
+            again = s.sweep(timeout=45.0)
+            assert again is not None and again.state == sweep_status_t.DONE, \
+                f"after the replug the next sweep is not DONE: {again and vars_of(again)}"
+        # not garbage: every point of the run finite and in the room (office: 2.6 m high; the pit
+        # goes 0.5 m down)
         import numpy as np
-        xyz = [np.asarray(m.xyz, dtype=float).reshape(-1, 3) for m in pts.messages["POINTS"]
-               if m.sweep_id == final.sweep_id and m.npoints]
+        xyz = [np.asarray(m.xyz, dtype=float).reshape(-1, 3) for m in pts.messages["POINTS"] if m.npoints]
         assert xyz, "no points at all"
         xyz = np.concatenate(xyz)
         assert np.isfinite(xyz).all()
-        z_ok = ((xyz[:, 2] > -0.1) & (xyz[:, 2] < 3.2)).mean()
-        metrics.record(f"unplug.{device}.points_in_room", round(float(z_ok), 4), "fraction")
-        assert z_ok > 0.99, f"{(1 - z_ok) * 100:.1f} % of the points are outside the room"
+        ok = ((xyz[:, 2] > -0.6) & (xyz[:, 2] < 2.75) & (xyz[:, 0] > -0.2) & (xyz[:, 0] < 8.2) &
+              (xyz[:, 1] > -0.2) & (xyz[:, 1] < 6.2)).mean()
+        metrics.record("unplug.points_in_room", round(float(ok), 4), "fraction")
+        assert ok > 0.995, f"{(1 - ok) * 100:.2f} % of the points are outside the room"
     finally:
         pts.close()
         s.stop()
+    _soft(findings)
