@@ -89,3 +89,56 @@ def test_sync_under_scan_load(bus):
     counted = sum(int(v.split()[0]) for k, v in r.extra.items() if k != "points_out_per_s")
     assert r.dropped <= 0.05 * r.sent or counted >= 0.5 * r.dropped, r
     assert r.rss_peak_mb < 200, r
+
+
+def test_snapshot_consumers_under_snapshot_flood(bus, tmp_path):
+    """MLS_SNAPSHOT of a real room map (built by the map server from loadgen's room cloud) re-sent
+    at 20 Hz for 3 s into planes and projection2d: they must keep working on the newest one (skip
+    the rest and count it), keep their memory bounded, and answer for the last snapshot."""
+    for b in ("tiltmap-mls-map", "tiltmap-planes", "tiltmap-projection2d"):
+        _need(b)
+    import struct
+    import lcm as _lcm
+    from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, plane_list_t
+    mls = bus.spawn([paths.binary("tiltmap-mls-map"), "--config", paths.REPO / "services/mls_map/mls_map.toml",
+                     "--set", f"checkpoint_dir={tmp_path}/ckpt", "--set", "snapshot_period_s=0.5",
+                     "--set", "snapshot_channel=MLS_SNAPSHOT_SRC"], "mls_map")
+    time.sleep(1.0)
+    src = bus.listen({"MLS_SNAPSHOT_SRC": mls_snapshot_t})
+    loadgen.run_points(bus.url, 5, 2.0, mls.pid, snapshot_channel="MLS_SNAPSHOT_SRC")
+    snap = src.wait_for("MLS_SNAPSHOT_SRC", lambda m: m.nblocks > 1000, timeout=10)
+    bus.stop(mls)
+    data = snap.encode()
+    planes = bus.spawn([paths.binary("tiltmap-planes"), "--config", paths.REPO / "services/planes/planes.toml"], "planes")
+    proj = bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
+                      paths.REPO / "services/projection2d/projection2d.toml"], "projection2d")
+    out = bus.listen({"PLANES": plane_list_t, "NAV_GRID": nav_grid_t, "HEARTBEAT": heartbeat_t})
+    time.sleep(1.5)
+    lc = _lcm.LCM(bus.url)
+    rss = {"planes": [], "projection2d": []}
+    t0 = time.monotonic()
+    seq = 1000
+    while time.monotonic() - t0 < 3.0:
+        seq += 1
+        b = bytearray(data)
+        b[16:24] = struct.pack(">q", seq)
+        lc.publish("MLS_SNAPSHOT", bytes(b))
+        for name, p in (("planes", planes), ("projection2d", proj)):
+            rss[name].append(loadgen.rss_kb(p.pid))
+        time.sleep(0.05)
+    last = seq
+    sent = seq - 1000
+    got_p = out.wait_for("PLANES", lambda m: m.snapshot_seq == last, timeout=30)
+    got_g = out.wait_for("NAV_GRID", lambda m: m.snapshot_seq == last, timeout=30)
+    assert planes.poll() is None and proj.poll() is None
+    n_planes = len({m.snapshot_seq for m in out.messages["PLANES"]})
+    n_grids = len({m.snapshot_seq for m in out.messages["NAV_GRID"]})
+    metrics.record("load.planes.snapshots_sent", sent, "count")
+    metrics.record("load.planes.snapshots_processed", n_planes, "count")
+    metrics.record("load.projection2d.snapshots_processed", n_grids, "count")
+    for name, r in rss.items():
+        metrics.record(f"load.{name}.flood_rss_peak", round(max(r) / 1024, 1), "MiB")
+        metrics.record(f"load.{name}.flood_rss_growth", round((r[-1] - r[len(r) // 3]) / 1024, 1), "MiB")
+        assert max(r) / 1024 < 500, (name, max(r))
+        assert (r[-1] - r[len(r) // 3]) / 1024 < 100, f"{name} grows under a snapshot flood: {r[::10]}"
+    assert got_p.nblocks == snap.nblocks and got_g.snapshot_seq == last

@@ -33,7 +33,9 @@ CKPT = ['mls_map.args=["--set","checkpoint_period_s=1"]']
 pytestmark = pytest.mark.skipif(bool(H.missing_stages()), reason=f"stages missing: {H.missing_stages()}")
 
 
-def _soft(findings: list[str]):
+def _soft(findings: list[str], entry: str = "crash"):
+    for f in findings:
+        metrics.finding(entry, f)
     if findings:
         msg = "FINDING(S):\n" + "\n".join(findings)
         if STRICT:
@@ -88,7 +90,7 @@ def test_sigkill_each_service_mid_sweep(bus, tmp_path):
         assert final is not None and final.state == sweep_status_t.DONE, final and vars_of(final)
     finally:
         s.stop()
-    _soft(findings)
+    _soft(findings, "crash.kill")
 
 
 def vars_of(m) -> dict:
@@ -155,7 +157,7 @@ def test_map_server_checkpoint_and_artefacts(bus, tmp_path):
         assert rows == snap.nblocks or rows == collected.snapshot.nblocks
     finally:
         s.stop()
-    _soft(findings)
+    _soft(findings, "crash.checkpoint")
 
 
 def test_devices_unplugged_mid_sweep(bus, tmp_path):
@@ -176,7 +178,6 @@ def test_devices_unplugged_mid_sweep(bus, tmp_path):
         if final.state == sweep_status_t.DONE and final.scans < 0.9 * 61:
             findings.append(f"devices unplugged mid-sweep: SWEEP_STATUS DONE with {final.scans} of the 61 scans "
                             f"of -30..0 deg at 0.5 deg (a hole in the sweep reported as success)")
-            metrics.finding("sync.unplug", findings[-1])
         if final.state == sweep_status_t.FAILED:
             assert final.message.strip(), "FAILED without a reason"
             metrics.record("unplug.failed_message", 1, "count", text=final.message)
@@ -198,4 +199,4 @@ def test_devices_unplugged_mid_sweep(bus, tmp_path):
     finally:
         pts.close()
         s.stop()
-    _soft(findings)
+    _soft(findings, "unplug")

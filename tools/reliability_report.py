@@ -21,12 +21,15 @@ from collections import defaultdict
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-TESTS = ["tests/test_fuzz_parsers.py", "tests/test_fuzz_services.py", "tests/test_reliability_crashes.py",
+TESTS = ["tests/test_fuzz_parsers.py", "tests/test_fuzz_drivers.py", "tests/test_fuzz_services.py", "tests/test_reliability_crashes.py",
          "tests/test_load.py", "tests/test_soak.py", "tests/test_multihost.py"]
 
 
 def run_suite(out: Path, only: str | None, soak_minutes: float | None) -> int:
+    # TILTMAP_FUZZ_BUILD=1: build the sanitized tree's services and decoder fuzzer (build/sanitize)
+    # when they are missing, so that the report covers them (make test skips what is not built)
     env = dict(os.environ, TILTMAP_RELIABILITY_OUT=str(out))
+    env.setdefault("TILTMAP_FUZZ_BUILD", "1")
     cmd = [sys.executable, "-m", "pytest", "-q", "-rxs", "-p", "no:cacheprovider", *TESTS]
     if only:
         cmd += ["-k", only]
