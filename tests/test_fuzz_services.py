@@ -3,6 +3,9 @@ UBSan (build/sanitize, see tests/reliability/CMakeLists.txt) runs alone on a pri
 every channel it subscribes, with that channel's LCM type, it gets in three phases (each on a
 fresh process, so that one death does not hide the others):
 
+  semantic     hand-made plausible messages with one lying field (tests/reliability/lies.py
+               semantic(): zero/negative speeds and resolutions, timestamps far or backwards,
+               points 1000 km away, a snapshot body of 10^10 cells, a 64 MiB zlib bomb, ...)
   decodable    counts agree with arrays, values lie: NaN/Inf, negative, huge, points far outside
                the grid, zero/negative speeds, timestamps backwards, huge arrays
   disagreeing  valid encodings with lying 32-bit counts/lengths (negative, INT32_MAX, off by one)
@@ -34,7 +37,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).with_name("reliability")))
 import metrics  # noqa: E402
-from lies import Liar, lengths_disagree  # noqa: E402
+from lies import Liar, lengths_disagree, semantic_all  # noqa: E402
 
 from tiltmap import paths  # noqa: E402
 from tiltmap_lcm import (error_t, heartbeat_t, laser_scan_t, mls_block_list_t, mls_request_t,  # noqa: E402
@@ -66,7 +69,7 @@ SERVICES = {
                      {"MLS_SNAPSHOT": mls_snapshot_t, "PROJECTION_PARAMS": projection_params_t}),
     "nav": ("tiltmap-nav", [], {"NAV_GRID": nav_grid_t, "NAV_GOAL": pose2d_t, "ROBOT_POSE": pose2d_t}),
 }
-PHASES = ["decodable", "disagreeing", "garbage"]
+PHASES = ["semantic", "decodable", "disagreeing", "garbage"]
 REJECT_WORDS = ("reject", "drop", "invalid", "refused", "bad", "skipped", "lying", "error", "unplaced")
 
 SAN_ENV = {
@@ -111,6 +114,8 @@ def envelope(body: bytes, compress: bool, seq: int = 1, lie_raw: int | None = No
 
 
 def messages(liar: Liar, cls, phase: str, n: int) -> list[bytes]:
+    if phase == "semantic":
+        return semantic_all(cls)
     out = []
     for k in range(n):
         if phase == "decodable":
