@@ -152,7 +152,21 @@ class ScanTiming:
         b = 0.0
         if len(self.envelope) >= self.min_slope_blocks:
             # a slope from a short baseline amplifies the minima's scatter: wait for ~10 s of blocks
-            b = float(((ds - ref) * (es - es.mean())).sum() / max(((ds - ref) ** 2).sum(), 1e-9))
+            # a lower-envelope fit: blocks whose minimum sits well above the line (a stretch of
+            # late frames on a loaded host) are dropped and the line refitted, keeping >= half
+            keep = np.ones(len(ds), dtype=bool)
+            for _ in range(4):
+                x, y = ds[keep], es[keep]
+                xm = x.mean()
+                b = float(((x - xm) * (y - y.mean())).sum() / max(((x - xm) ** 2).sum(), 1e-9))
+                resid = es - (y.mean() + b * (ds - xm))
+                order = np.argsort(resid)
+                new = np.zeros(len(ds), dtype=bool)
+                new[order[:max(len(ds) // 2, 3)]] = True
+                new |= resid < 0.2
+                if np.array_equal(new, keep):
+                    break
+                keep = new
             if abs(b) > 1e-3:                           # |drift| > 1000 ppm: not a clock, ignore
                 return
         else:
