@@ -36,6 +36,7 @@ Options options_from_config(const Config& c) {
   o.carve_margin_sigmas = c.get_double("carve_margin_sigmas", 3.0);
   o.carve_margin_cells = c.get_double("carve_margin_cells", 0.5);
   o.vertical_carve_radius_cells = c.get_double("vertical_carve_radius_cells", 0.25);
+  o.young_patch_hits = static_cast<uint32_t>(std::max<int64_t>(0, c.get_int("young_patch_hits", 3)));
   o.min_sigma_z_m = c.get_double("min_sigma_z", 2.0) / 1000.0;
   o.traversable_step_m = c.get_double("traversable_step", 100.0) / 1000.0;
   o.traversable_neighbours = static_cast<int32_t>(c.get_int("traversable_neighbours", 5));

@@ -298,7 +298,10 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
     if (b.kind() == kHorizontal) {
       // A patch is deleted only when the beam crosses its level, not when it passes just above
       // (grazing beams over a floor would otherwise eat the floor ahead of their hit).
-      if (zl <= b.z && b.z <= zh) {
+      // A patch of one or two hits may be the first hits of a wall (it turns vertical with the
+      // next one): it sits where its hits are, like a vertical block.
+      if (zl <= b.z && b.z <= zh &&
+          (b.hits() > opt_.young_patch_hits || ray.passes_near(b.x, b.y, vertical_radius_))) {
         bi = unlink(bi);
       } else {
         prev = bi;
@@ -562,7 +565,8 @@ int MlsGrid::ray_check(const Beam& beam) const {
       const Block& b = block(k);
       if (end_cell && b.distance(pz) < cs) continue;
       const bool occupied = b.kind() == kHorizontal
-                                ? (zl <= b.z && b.z <= zh)
+                                ? (zl <= b.z && b.z <= zh &&
+                                   (b.hits() > opt_.young_patch_hits || line.passes_near(b.x, b.y, vertical_radius_)))
                                 : (b.bottom <= zh && b.top >= zl && line.passes_near(b.x, b.y, vertical_radius_));
       if (occupied) {
         free_ok = false;

@@ -67,6 +67,7 @@ struct Options {
   // it only when it passes within this distance of that point (horizontally), so a beam grazing
   // a wall inside the wall's cells does not eat the wall.
   double vertical_carve_radius_cells = 0.25;
+  uint32_t young_patch_hits = 3;  // patches with at most this many hits are cut like vertical blocks
   double traversable_step_m = 0.10;   // Triebel: a neighbour patch within this height
   int32_t traversable_neighbours = 5; // ... in at least this many of the 8 neighbours
   // A point exactly on a cell boundary belongs to the cell on the sensor's side (the surface ends
