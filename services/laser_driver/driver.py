@@ -246,7 +246,7 @@ class LaserDriver:
                 first = False
                 backoff = self.p.backoff_min_s
                 self.stream()
-            except (DeviceError, OSError, serial.SerialException, ValueError) as e:
+            except Exception as e:  # noqa: BLE001 - whatever the line brings, the driver lives on
                 self.state = "degraded"
                 self.count("device_errors")
                 self.log.once("device_error", f"laser: {e}; reopening {self.p.port} in {backoff:.1f} s")

@@ -353,7 +353,7 @@ class PtuDriver:
                 first = False
                 backoff = self.p.backoff_min_s
                 self.serve()
-            except (DeviceError, OSError, serial.SerialException, PtuProtocolError, ValueError) as e:
+            except Exception as e:  # noqa: BLE001 - whatever the line brings, the driver lives on
                 self.state = "degraded"
                 self.counters.count("device_errors")
                 self.log.once("device_error", f"ptu: {e}; reopening {self.p.port} in {backoff:.1f} s")

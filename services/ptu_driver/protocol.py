@@ -92,17 +92,19 @@ class PtuReply:
     def value(self) -> int:
         """The first integer in the text (terse `* 557`, or verbose `* Current Pan position is
         557`, where the value is the first digit or '-', protocols.md C.4)."""
-        m = re.search(r"-?\d+(\.\d+)?", self.text)
-        if not m:
-            raise PtuProtocolError(f"no number in reply {self.text!r}")
-        return int(float(m.group()))
+        return int(self._first_number(r"-?\d+"))
 
     @property
     def number(self) -> float:
-        m = re.search(r"-?\d+(\.\d+)?", self.text)
+        return float(self._first_number(r"-?\d+(?:\.\d+)?"))
+
+    def _first_number(self, pattern: str) -> str:
+        m = re.search(pattern, self.text)
         if not m:
             raise PtuProtocolError(f"no number in reply {self.text!r}")
-        return float(m.group())
+        if len(m.group().lstrip("-").split(".")[0]) > 9:      # no PTU quantity needs 10 digits
+            raise PtuProtocolError(f"number out of range in reply {self.text[:40]!r}")
+        return m.group()
 
 
 def parse_reply_line(line: bytes) -> PtuReply:
