@@ -233,14 +233,75 @@ def bus_url(explicit: str | None) -> str:
 UPSTREAM_OF_SYNC = ("LASER_SCAN", "PTU_MOTION", "PTU_STATE", "ROBOT_POSE")
 
 
+@dataclass
+class Session:
+    """What a run's data source needs: the bus, a way to publish, the output listener, the timings,
+    and an optional check of the final map (e.g. that every point sent arrived)."""
+    url: str
+    publish: object
+    listener: Listener
+    timings: dict
+    check: object = lambda collected: None
+
+
+def run_session(command: str, out: Path, feed, *, config: Path = DEFAULT_CONFIG, overrides=(),
+                variables: dict[str, str] | None = None, only: list[str] | None = None,
+                lcm_url: str | None = None, params: dict | None = None) -> int:
+    """One run of the service set on its own bus, recorded into DIR/bus.lcmlog: start the services,
+    `feed(session)` brings the data (sweeps, a replayed log, clouds), then the final map, planes and
+    grid are collected and the files of DESIGN §8 written.  Returns the exit code."""
+    import lcm
+
+    from .recording import Recorder
+    from .supervisor import Supervisor, SupervisorError
+
+    out.mkdir(parents=True, exist_ok=True)
+    url = bus_url(lcm_url)
+    log_path = out / "bus.lcmlog"
+    recorder = Recorder(log_path, ".*", url)
+    listener = listen_outputs(url)
+    supervisor = Supervisor(config, overrides=list(overrides), vars=dict(variables or {}), log_dir=out / "logs",
+                            lcm_url=url, only=only, run_dir=fresh_run_dir(out))
+    timings: dict[str, float] = {}
+    try:
+        t0 = time.monotonic()
+        recorder.start()
+        print(f"tiltmap {command}: starting the service set ({config.name}) on {url}", file=sys.stderr)
+        supervisor.start()
+        timings["startup_s"] = time.monotonic() - t0
+        bus = lcm.LCM(url)
+
+        def publish(channel: str, msg) -> None:
+            bus.publish(channel, msg.encode())
+
+        session = Session(url, publish, listener, timings)
+        feed(session)
+        t0 = time.monotonic()
+        collected = collect_outputs(listener, publish)
+        session.check(collected)
+        timings["final_map_planes_grid_s"] = time.monotonic() - t0
+    except (RunError, SupervisorError) as e:
+        print(f"tiltmap {command}: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
+        return 1
+    finally:
+        supervisor.stop()
+        recorder.stop()
+        listener.close()
+    t0 = time.monotonic()
+    summary = write_outputs(out, collected, log_path, dict(params or {}, lcm_url=url), timings)
+    summary["timings_s"]["write_outputs_s"] = time.monotonic() - t0
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    print_table(summary, out)
+    return 0
+
+
 def replay_to_outputs(log: Path, out: Path, speed: float = 1.0, overrides: list[str] = (),
                       lcm_url: str | None = None, robot_size_m: float = 0.5) -> int:
     """`tiltmap replay LOG --out DIR`: the stages downstream of the log's data, fed by lcm-logplayer,
     then the same files as a run.  A log with laser scans is converted by sync; one with POINTS
     only (an import, devsim's direct mode) starts at the map server."""
     from . import lcmlog
-    from .recording import Recorder, replay
-    from .supervisor import Supervisor, SupervisorError
+    from .recording import replay
 
     channels = {e.channel for e in lcmlog.events(log)}
     if "LASER_SCAN" in channels:
@@ -251,37 +312,13 @@ def replay_to_outputs(log: Path, out: Path, speed: float = 1.0, overrides: list[
         print(f"tiltmap replay: {log} has neither LASER_SCAN nor POINTS (channels: {sorted(channels)})",
               file=sys.stderr)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
-    url = bus_url(lcm_url)
-    log_path = out / "bus.lcmlog"
-    recorder = Recorder(log_path, ".*", url)
-    listener = listen_outputs(url)
-    supervisor = Supervisor(DEFAULT_CONFIG, overrides=list(overrides),
-                            vars={"robot_size_mm": str(round(robot_size_m * 1000))},
-                            log_dir=out / "logs", lcm_url=url, only=stages, run_dir=fresh_run_dir(out))
-    timings: dict[str, float] = {}
-    try:
+
+    def feed(session: Session) -> None:
         t0 = time.monotonic()
-        recorder.start()
-        supervisor.start()
-        timings["startup_s"] = time.monotonic() - t0
-        t0 = time.monotonic()
-        replay(log, url, speed, channels="|".join(play))
-        timings["replay_s"] = time.monotonic() - t0
-        import lcm
-        bus = lcm.LCM(url)
+        replay(log, session.url, speed, channels="|".join(play))
+        session.timings["replay_s"] = time.monotonic() - t0
         time.sleep(0.5)  # let the last scans through sync and the map
-        t0 = time.monotonic()
-        collected = collect_outputs(listener, lambda ch, m: bus.publish(ch, m.encode()))
-        timings["final_map_planes_grid_s"] = time.monotonic() - t0
-    except (RunError, SupervisorError) as e:
-        print(f"tiltmap replay: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
-        return 1
-    finally:
-        supervisor.stop()
-        recorder.stop()
-        listener.close()
-    summary = write_outputs(out, collected, log_path, {"log": str(log), "speed": speed,
-                                                      "robot_size_m": robot_size_m}, timings)
-    print_table(summary, out)
-    return 0
+
+    return run_session("replay", out, feed, overrides=overrides, lcm_url=lcm_url, only=stages,
+                       variables={"robot_size_mm": str(round(robot_size_m * 1000))},
+                       params={"log": str(log), "speed": speed, "robot_size_m": robot_size_m})

@@ -61,6 +61,22 @@ class Box:
     def to_local(self, p: np.ndarray) -> np.ndarray:
         return (p - self.center) @ self.rotation  # R^T (p - c), row-vector form
 
+    def slab_interval(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where each line origin + s·dir is inside the box (slab test in the box's frame):
+        entry s, exit s, and whether it meets the box at all."""
+        o = self.to_local(origins)
+        d = dirs @ self.rotation
+        h = self.half
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (-h - o) / d
+            t2 = (h - o) / d
+        tmin = np.where(np.isnan(t1), -math.inf, np.minimum(t1, t2))
+        tmax = np.where(np.isnan(t2), math.inf, np.maximum(t1, t2))
+        # a line parallel to a slab and outside it never enters
+        outside = ((d == 0) & (np.abs(o) > h)).any(axis=-1)
+        near, far = tmin.max(axis=-1), tmax.min(axis=-1)
+        return near, far, (near <= far) & ~outside
+
 
 @dataclass
 class Face:
@@ -187,20 +203,8 @@ class Scene:
         for k, box in enumerate(self.boxes):
             if not box.visible(t):
                 continue
-            o = box.to_local(origins)
-            d = dirs @ box.rotation
-            h = box.half
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = 1.0 / d
-                t1 = (-h - o) * inv
-                t2 = (h - o) * inv
-            tmin = np.where(np.isnan(t1), -math.inf, np.minimum(t1, t2))
-            tmax = np.where(np.isnan(t2), math.inf, np.maximum(t1, t2))
-            # a ray parallel to a slab and outside it never enters
-            outside = (d == 0) & (np.abs(o) > h)
-            near = tmin.max(axis=1)
-            far = tmax.min(axis=1)
-            hit = (near <= far) & (near > 1e-9) & ~outside.any(axis=1)
+            near, far, meets = box.slab_interval(origins, dirs)
+            hit = meets & (near > 1e-9)
             closer = hit & (near < best)
             best[closer] = near[closer]
             which[closer] = k
@@ -255,17 +259,7 @@ class Scene:
         for k, box in enumerate(self.boxes):
             if not box.visible(t):
                 continue
-            o = box.to_local(origins)
-            d = up @ box.rotation
-            h = box.half
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t1 = (-h - o) / d
-                t2 = (h - o) / d
-            tmin = np.where(np.isnan(t1), -math.inf, np.minimum(t1, t2))
-            tmax = np.where(np.isnan(t2), math.inf, np.maximum(t1, t2))
-            outside = ((d == 0) & (np.abs(o) > h)).any(axis=1)
-            near, far = tmin.max(axis=1), tmax.min(axis=1)
-            hit = (near <= far) & ~outside
+            near, far, hit = box.slab_interval(origins, np.broadcast_to(up, origins.shape))
             out[hit, k, 0] = near[hit] - 1e3
             out[hit, k, 1] = far[hit] - 1e3
         return out

@@ -89,13 +89,9 @@ def register(sub) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import lcm
-
     from .. import pipeline
     from ..cloud_import import cloud_messages, prepare_cloud
     from ..cloud_io import CloudError, read_cloud
-    from ..recording import Recorder
-    from ..supervisor import Supervisor, SupervisorError
 
     try:
         specs, rest = split_clouds(args.items)
@@ -120,52 +116,32 @@ def main(args: argparse.Namespace) -> int:
         print(f"tiltmap import: {e}", file=sys.stderr)
         return 2
 
-    out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    url = pipeline.bus_url(args.lcm_url)
-    log_path = out / "bus.lcmlog"
-    recorder = Recorder(log_path, ".*", url)
-    listener = pipeline.listen_outputs(url)
-    variables = {"robot_size_mm": str(round(args.robot_size * 1000))}
-    supervisor = Supervisor(pipeline.DEFAULT_CONFIG, overrides=args.set, vars=variables, log_dir=out / "logs",
-                            lcm_url=url, only=["mls_map", "planes", "projection2d"],
-                            run_dir=pipeline.fresh_run_dir(out))
-    timings = {}
-    t0 = time.monotonic()
-    try:
-        recorder.start()
-        supervisor.start()
-        timings["startup_s"] = time.monotonic() - t0
+    sent = 0
+
+    def feed(session: pipeline.Session) -> None:
+        nonlocal sent
         t0 = time.monotonic()
-        bus = lcm.LCM(url)
         seq, utime = 0, int(time.time() * 1e6)
         total = sum(len(c.points) for c in clouds)
-        sent = 0
         for cloud in clouds:
             for msg in cloud_messages(cloud, seq, utime):
-                bus.publish("POINTS", msg.encode())
+                session.publish("POINTS", msg)
                 seq += 1
                 sent += msg.npoints
                 pipeline.progress_bar(sent / max(total, 1), f"{sent} points")
                 time.sleep(0.01)  # pace the datagrams (200 k points/s) so no receiver's socket buffer overflows
         sys.stderr.write("\n")
-        timings["insert_s"] = time.monotonic() - t0
-        t0 = time.monotonic()
-        collected = pipeline.collect_outputs(listener, lambda ch, m: bus.publish(ch, m.encode()))
-        timings["final_map_planes_grid_s"] = time.monotonic() - t0
+        session.timings["insert_s"] = time.monotonic() - t0
+        session.check = check
+
+    def check(collected) -> None:
         lost = sent - collected.snapshot.points_inserted
         if lost > 0:
             print(f"tiltmap import: warning: the map server holds {collected.snapshot.points_inserted} of the "
                   f"{sent} points sent ({lost} lost or rejected; see its heartbeat counters)", file=sys.stderr)
-    except (pipeline.RunError, SupervisorError) as e:
-        print(f"tiltmap import: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
-        return 1
-    finally:
-        supervisor.stop()
-        recorder.stop()
-        listener.close()
-    params = {"clouds": [c["path"] for c in specs], "units": args.units, "level": args.level, "min_range": args.min_range,
-              "max_range": args.max_range, "robot_size_m": args.robot_size}
-    summary = pipeline.write_outputs(out, collected, log_path, params, timings)
-    pipeline.print_table(summary, out)
-    return 0
+
+    params = {"clouds": [c["path"] for c in specs], "units": args.units, "level": args.level,
+              "min_range": args.min_range, "max_range": args.max_range, "robot_size_m": args.robot_size}
+    return pipeline.run_session("import", Path(args.out).resolve(), feed, overrides=args.set,
+                                variables={"robot_size_mm": str(round(args.robot_size * 1000))},
+                                only=["mls_map", "planes", "projection2d"], lcm_url=args.lcm_url, params=params)

@@ -36,22 +36,17 @@ def register(sub) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from .. import pipeline
-    from ..recording import Recorder
     from ..scene import Scene
-    from ..supervisor import Supervisor, SupervisorError
 
     if not args.hardware and not args.scene:
         print("tiltmap run: --scene FILE is required (or --hardware)", file=sys.stderr)
         return 2
     out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    run_dir = pipeline.fresh_run_dir(out)
-    url = pipeline.bus_url(args.lcm_url)
-    variables = {"run_dir": str(run_dir), "noise_scale": str(args.noise_scale), "seed": str(args.seed),
+    variables = {"noise_scale": str(args.noise_scale), "seed": str(args.seed),
                  "robot_size_mm": str(round(args.robot_size * 1000))}
     params = {"robot_size_m": args.robot_size, "sweeps": args.sweeps, "noise_scale": args.noise_scale,
               "seed": args.seed, "pan_deg": args.pan, "tilt_init_deg": args.tilt_init,
-              "tilt_end_deg": args.tilt_end, "tilt_inc_deg": args.tilt_inc, "lcm_url": url}
+              "tilt_end_deg": args.tilt_end, "tilt_inc_deg": args.tilt_inc}
     if not args.hardware:
         try:
             scene = Scene.load(args.scene)
@@ -66,38 +61,11 @@ def main(args: argparse.Namespace) -> int:
     config = Path(args.config) if args.config else (
         pipeline.HARDWARE_CONFIG if args.hardware else pipeline.DEFAULT_CONFIG)
 
-    timings: dict[str, float] = {}
-    t_start = time.monotonic()
-    log_path = out / "bus.lcmlog"
-    recorder = Recorder(log_path, ".*", url)
-    listener = pipeline.listen_outputs(url)
-    supervisor = Supervisor(config, overrides=args.set, vars=variables, log_dir=out / "logs", lcm_url=url,
-                            run_dir=run_dir)
-    try:
-        recorder.start()
-        print(f"tiltmap run: starting the service set ({config.name}) on {url}", file=sys.stderr)
-        supervisor.start()
-        timings["startup_s"] = time.monotonic() - t_start
+    def feed(session: pipeline.Session) -> None:
         t0 = time.monotonic()
-        import lcm as _lcm
-        bus = _lcm.LCM(url)
-        publish = lambda ch, msg: bus.publish(ch, msg.encode())  # noqa: E731
-        pipeline.run_sweeps(listener, publish, args.sweeps, args.pan, args.tilt_init, args.tilt_end,
-                            args.tilt_inc, args.sweep_timeout)
-        timings["sweeps_s"] = time.monotonic() - t0
-        t0 = time.monotonic()
-        collected = pipeline.collect_outputs(listener, publish)
-        timings["final_map_planes_grid_s"] = time.monotonic() - t0
-    except (pipeline.RunError, SupervisorError) as e:
-        print(f"tiltmap run: {e}\n  service logs: {out / 'logs'}", file=sys.stderr)
-        return 1
-    finally:
-        supervisor.stop()
-        recorder.stop()
-        listener.close()
-    t0 = time.monotonic()
-    summary = pipeline.write_outputs(out, collected, log_path, params, timings)
-    timings["write_outputs_s"] = time.monotonic() - t0
-    summary["timings_s"] = timings
-    pipeline.print_table(summary, out)
-    return 0
+        pipeline.run_sweeps(session.listener, session.publish, args.sweeps, args.pan, args.tilt_init,
+                            args.tilt_end, args.tilt_inc, args.sweep_timeout)
+        session.timings["sweeps_s"] = time.monotonic() - t0
+
+    return pipeline.run_session("run", out, feed, config=config, overrides=args.set, variables=variables,
+                                lcm_url=args.lcm_url, params=params)
