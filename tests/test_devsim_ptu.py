@@ -186,3 +186,33 @@ def test_speed_change_mid_move_follows_the_shared_model(unit):
     pos0, vel0 = before.state(after.t0)
     assert after.p0 == pytest.approx(pos0) and after.u0 == pytest.approx(abs(vel0))
     assert abs(after.velocity(after.t0 + 0.2)) == pytest.approx(500)   # 500 <= base: instant
+
+
+def test_offsets_delta_speed_axis_halts_axis_resets_and_the_rest(unit):
+    p = unit.port
+    talk(p, b"ED FT ")
+    assert talk(p, b"PO300 ", settle=0.5) == b"*\r\n"         # relative to where it is
+    assert talk(p, b"PP PO ") == b"* 300\r\n* 300\r\n"
+    assert talk(p, b"TO-200 ", settle=0.5) == b"*\r\n"
+    assert talk(p, b"TP ") == b"* -200\r\n"
+    assert talk(p, b"PO99999 ") == b"! Maximum allowable Pan position is 12366\r\n"
+    assert talk(p, b"PD100 PS ") == b"*\r\n* 2100\r\n"       # delta speed adds to the desired one
+    assert talk(p, b"PD ") == b"* 0\r\n"                      # at rest: current speed 0
+    talk(p, b"PP5000 TP2000 ", settle=0.3)
+    assert talk(p, b"HP ", settle=0.4) == b"*\r\n"
+    pan1 = talk(p, b"PP ")
+    time.sleep(0.2)
+    assert talk(p, b"PP ") == pan1 and int(pan1[2:]) < 5000   # pan halted ...
+    assert unit.ptu.axes["T"].current().target == 2000         # ... the tilt not
+    assert talk(p, b"HT ") == b"*\r\n"
+    t = time.monotonic()
+    p.write(b"RT ")
+    got = b""
+    while not got.endswith(b"*\r\n") and time.monotonic() - t < 4:
+        got += p.read(100)
+    assert got == b"!T!T*\r\n"
+    assert talk(p, b"TP ") == b"* 0\r\n" and talk(p, b"PP ") == pan1   # only the tilt homed
+    assert talk(p, b"CV C CI ") == b"*\r\n* v\r\n*\r\n"
+    assert talk(p, b"O ") == b"* 30 86\r\n"
+    assert talk(p, b"FV O ") == b"*\r\n* Input 30 VDC @ 86 degF\r\n"
+    assert talk(p, b"PM ") == b"* Regular\r\n"

@@ -53,7 +53,7 @@ def parse_command(text: bytes) -> PtuCommand:
     name, num = m.group(1), m.group(2)
     if len(name) == 2 and name[0] in "PT" and name[1] in AXIS_COMMANDS:
         pass
-    elif name in PLAIN_COMMANDS and num is None:
+    elif (name in PLAIN_COMMANDS or name in POWER_COMMANDS) and num is None:
         pass
     else:
         raise PtuProtocolError(f"illegal command {s!r}")
