@@ -1,6 +1,7 @@
 #include "axis_history.h"
 
 #include <algorithm>
+#include <cmath>
 #include <limits>
 
 namespace tiltmap::sync {
@@ -13,6 +14,41 @@ void AxisHistory::add_move(const AxisMove& m) {
 double AxisHistory::position(int64_t base_utime, double dt) const {
   Cursor c(*this, base_utime);
   return c.position(dt);
+}
+
+bool AxisHistory::quadratic_over(int64_t base, double span_s, double c[3]) const {
+  auto it = std::upper_bound(moves_.begin(), moves_.end(), base,
+                             [](int64_t t, const AxisMove& m) { return t < m.t0_utime; });
+  // A move starting inside the span: two pieces.
+  if (it != moves_.end() && (it->t0_utime - base) * 1e-6 <= span_s) return false;
+  if (it == moves_.begin()) {
+    const double p = moves_.empty() ? rest_ : moves_.front().profile.params().from;
+    c[0] = p;
+    c[1] = c[2] = 0;
+    return true;
+  }
+  const AxisMove& m = *(it - 1);
+  const double tau_a = (base - m.t0_utime) * 1e-6;
+  return m.profile.quadratic_over(tau_a, tau_a + span_s, c);
+}
+
+void AxisHistory::piece_at(int64_t base, double dt, double c[3], double* until_dt) const {
+  const int64_t t = base + static_cast<int64_t>(std::floor(dt * 1e6));
+  auto it = std::upper_bound(moves_.begin(), moves_.end(), t,
+                             [](int64_t x, const AxisMove& m) { return x < m.t0_utime; });
+  const double next = it != moves_.end() ? (it->t0_utime - base) * 1e-6
+                                         : std::numeric_limits<double>::infinity();
+  if (it == moves_.begin()) {
+    c[0] = moves_.empty() ? rest_ : moves_.front().profile.params().from;
+    c[1] = c[2] = 0;
+    *until_dt = next;
+    return;
+  }
+  const AxisMove& m = *(it - 1);
+  const double start = (m.t0_utime - base) * 1e-6;
+  double until_tau;
+  m.profile.piece_at(dt - start, c, &until_tau);
+  *until_dt = std::min(next, start + until_tau);
 }
 
 bool AxisHistory::moving_during(int64_t a, int64_t b) const {

@@ -29,6 +29,12 @@ class AxisHistory {
 
   // Position at base_utime + dt (s).
   double position(int64_t base_utime, double dt) const;
+  // If the position over [base, base + span_s] is one quadratic in dt = t − base (see
+  // TiltProfile::quadratic_over), its coefficients: the fast path of a scan.
+  bool quadratic_over(int64_t base_utime, double span_s, double c[3]) const;
+  // The quadratic piece in force at base + dt: position(base + dt + u) = c[0] + c[1]·u + c[2]·u²
+  // while dt + u < *until_dt (a change of phase or the next move).
+  void piece_at(int64_t base_utime, double dt, double c[3], double* until_dt) const;
   // Whether the axis moves at any time in [a, b] (utime).
   bool moving_during(int64_t a_utime, int64_t b_utime) const;
 

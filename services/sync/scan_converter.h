@@ -8,6 +8,7 @@
 //   3 per beam (default): pan, tilt and pose at each reading's own time.
 #pragma once
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -45,6 +46,7 @@ struct PointBuffer {
   size_t size() const { return variance.size(); }
   size_t norigins() const { return origins.size() / 3; }
   void clear();
+  void reset_counters();
 };
 
 // σ(m) = max(10 mm, 1 % of m) (DESIGN §3), as a variance in m².
@@ -72,6 +74,14 @@ class ScanConverter {
   int tab_first_ = -1, tab_cluster_ = -1, tab_n_ = -1;
   std::vector<double> cosL_, sinL_, step_;
   void ensure_table(const ScanTiming& t, int n);
+  // Scratch of the vectorised whole-scan path (pan and robot still, tilt one quadratic).
+  std::vector<float> kx_, ky_, kz_, kvar_, kdtf_, cosLf_, sinLf_;
+  std::vector<int32_t> koi_, kidx_;
+  bool convert_general_ = false;
+  double kdt_period_ = -1;
+  // tilt == nullptr: the tilt is V_fixed for the whole scan (algorithms 1 and 2).
+  void fast_scan(const ScanData& scan, const AxisHistory* tilt, double V_fixed, double cP,
+                 double sP, double rx, double ry, double min_mm, double max_mm, PointBuffer* out);
 };
 
 }  // namespace tiltmap::sync

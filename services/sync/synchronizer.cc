@@ -274,6 +274,9 @@ void Synchronizer::record_latency(double us) {
     std::nth_element(v.begin(), v.begin() + k, v.end());
     const int64_t p99 = static_cast<int64_t>(v[k]);
     hb.count("latency_p99_us", p99 - hb.counter("latency_p99_us"));
+    std::nth_element(v.begin(), v.begin() + n / 2, v.end());
+    const int64_t p50 = static_cast<int64_t>(v[n / 2]);
+    hb.count("latency_p50_us", p50 - hb.counter("latency_p50_us"));
   }
   const int64_t cur = static_cast<int64_t>(us);
   if (cur > hb.counter("latency_max_us")) hb.count("latency_max_us", cur - hb.counter("latency_max_us"));

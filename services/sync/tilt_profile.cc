@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 namespace tiltmap::sync {
 
@@ -75,6 +76,46 @@ double TiltProfile::position(double tau) const {
   const Segment& s = seg_[k];
   const double dt = tau - s.t;
   return p_.from + dir_ * (s.d + s.w * dt + 0.5 * s.acc * dt * dt);
+}
+
+bool TiltProfile::quadratic_over(double tau_a, double tau_b, double c[3]) const {
+  auto constant = [&](double p) { c[0] = p; c[1] = c[2] = 0; return true; };
+  if (!(tau_b > 0)) return constant(p_.from);
+  if (tau_a >= duration_ || nseg_ == 0) return constant(p_.to);
+  if (!(tau_a > 0) || tau_b >= duration_) return false;
+  int k = nseg_ - 1;
+  while (k > 0 && seg_[k].t > tau_a) --k;
+  if (k + 1 < nseg_ && seg_[k + 1].t <= tau_b) return false;
+  const Segment& s = seg_[k];
+  const double u0 = tau_a - s.t;
+  // from + dir·(d + w·(u0 + u) + acc/2·(u0 + u)²)
+  c[0] = p_.from + dir_ * (s.d + s.w * u0 + 0.5 * s.acc * u0 * u0);
+  c[1] = dir_ * (s.w + s.acc * u0);
+  c[2] = dir_ * 0.5 * s.acc;
+  return true;
+}
+
+void TiltProfile::piece_at(double tau, double c[3], double* until) const {
+  if (tau < 0 && nseg_ > 0) {
+    c[0] = p_.from;
+    c[1] = c[2] = 0;
+    *until = 0;
+    return;
+  }
+  if (tau >= duration_ || nseg_ == 0) {
+    c[0] = p_.to;
+    c[1] = c[2] = 0;
+    *until = std::numeric_limits<double>::infinity();
+    return;
+  }
+  int k = nseg_ - 1;
+  while (k > 0 && seg_[k].t > tau) --k;
+  const Segment& s = seg_[k];
+  const double u0 = tau - s.t;
+  c[0] = p_.from + dir_ * (s.d + s.w * u0 + 0.5 * s.acc * u0 * u0);
+  c[1] = dir_ * (s.w + s.acc * u0);
+  c[2] = dir_ * 0.5 * s.acc;
+  *until = k + 1 < nseg_ ? seg_[k + 1].t : duration_;
 }
 
 double TiltProfile::velocity(double tau) const {

@@ -35,6 +35,12 @@ class TiltProfile {
   // Signed speed (along from->to positive when to > from) at tau.
   double velocity(double tau) const;
   double duration() const { return duration_; }
+  // If the position over [tau_a, tau_b] is one quadratic (one piece of constant acceleration, or
+  // at rest before/after the move): position(tau_a + u) = c[0] + c[1]·u + c[2]·u².
+  bool quadratic_over(double tau_a, double tau_b, double c[3]) const;
+  // The piece of constant acceleration at tau: position(tau + u) = c[0] + c[1]·u + c[2]·u² for
+  // tau + u < *until (the next change of phase; +inf after the end).
+  void piece_at(double tau, double c[3], double* until) const;
   const MoveParams& params() const { return p_; }
 
  private:

@@ -121,3 +121,36 @@ TEST(AxisHistory, MoveReplacedInItsMiddle) {
 
 }  // namespace
 }  // namespace tiltmap::sync
+
+namespace tiltmap::sync {
+namespace {
+
+// The scan fast path: a quadratic over a window must equal position() wherever it is offered.
+TEST(TiltProfile, QuadraticOverWindowsMatchesPosition) {
+  TiltProfile p({-45, 15, 30, 5, 20, 0});
+  int offered = 0, refused = 0;
+  for (double a = -0.3; a < p.duration() + 0.3; a += 0.0173) {
+    double c[3];
+    if (!p.quadratic_over(a, a + 0.1, c)) {
+      ++refused;
+      continue;
+    }
+    ++offered;
+    for (double u = 0; u <= 0.1; u += 0.01) EXPECT_NEAR(c[0] + u * (c[1] + u * c[2]), p.position(a + u), 1e-9) << a;
+  }
+  EXPECT_GT(offered, 100);
+  EXPECT_GT(refused, 10);  // windows across a change of phase and over the start and the end
+  AxisHistory h;
+  h.set_rest_position(-45);
+  h.add_move(AxisMove{1'000'000, 1, p});
+  double c[3];
+  ASSERT_TRUE(h.quadratic_over(2'000'000, 0.1, c));
+  EXPECT_NEAR(c[0], p.position(1.0), 1e-12);
+  EXPECT_FALSE(h.quadratic_over(950'000, 0.1, c));  // the move starts inside
+  ASSERT_TRUE(h.quadratic_over(0, 0.1, c));
+  EXPECT_EQ(c[0], -45);
+  EXPECT_EQ(c[1], 0);
+}
+
+}  // namespace
+}  // namespace tiltmap::sync
