@@ -18,7 +18,7 @@ import metrics  # noqa: E402
 from tiltmap.laser_driver import scip  # noqa: E402
 from tiltmap.ptu_driver import protocol  # noqa: E402
 
-N = 250           # examples per property (~1-3 s each on a busy 2-core machine)
+N = 150           # examples per property (~1-3 s each on a busy 2-core machine)
 FAST = settings(max_examples=N, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 

@@ -102,8 +102,11 @@ def test_three_hosts_same_map_as_one(hosts, bus, tmp_path):
     finally:
         one.stop()
     coverage, precision = H.compare(multi, single)
+    c1, p1 = H.compare(multi, single, r=1)
+    metrics.record("multihost.map_coverage_1cell", round(c1, 4), "fraction")
+    metrics.record("multihost.map_precision_1cell", round(p1, 4), "fraction")
     metrics.record("multihost.cells", len(multi), "count")
     metrics.record("multihost.map_coverage", round(coverage, 4), "fraction")
     metrics.record("multihost.map_precision", round(precision, 4), "fraction")
     assert len(multi) > 1000
-    assert coverage > 0.97 and precision > 0.97, (coverage, precision, len(multi), len(single))
+    assert coverage > 0.97 and precision > 0.97, (coverage, precision, c1, p1, len(multi), len(single))

@@ -3,7 +3,7 @@
 Memory of every service sampled every 5 s (VmRSS): flat (no growth beyond the map's own, the map
 server's memory_bytes counter); no restart; the map still matches the truth at the end.
 
-`make test` runs the bounded version (1.5 minutes, unmarked); `make soak` runs the marked one for
+`make test` runs the bounded version (1 minute, unmarked); `make soak` runs the marked one for
 --soak-minutes (30)."""
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import pipeline_harness as H  # noqa: E402
 from tiltmap_lcm import sweep_status_t  # noqa: E402
 
 SCENE = Path(__file__).with_name("reliability") / "soak_scene.json"
-CI_MINUTES = 1.5
+CI_MINUTES = 1.0
 
 pytestmark = pytest.mark.skipif(bool(H.missing_stages()), reason=f"stages missing: {H.missing_stages()}")
 

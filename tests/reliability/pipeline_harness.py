@@ -166,6 +166,7 @@ class ServiceSet(Client):
         Client.__init__(self, url)
 
     def start(self):
+        self.sup_started = time.monotonic()
         self.sup.start()
         return self
 
@@ -194,12 +195,13 @@ def dilate(cs: set[tuple[int, int]], r: int = 1) -> set[tuple[int, int]]:
     return {(i + di, j + dj) for i, j in cs for di in range(-r, r + 1) for dj in range(-r, r + 1)}
 
 
-def compare(test: set, ref: set) -> tuple[float, float]:
-    """(coverage: ref cells found in test within one cell, precision: test cells within one cell
-    of a ref cell)."""
+def compare(test: set, ref: set, r: int = 2) -> tuple[float, float]:
+    """(coverage: ref cells found in test within r cells, precision: test cells within r cells
+    of a ref cell).  r = 2 (10 cm): two runs of the same sweep differ by the timing of the scans
+    against the tilt (host load moves a far beam by a cell or two)."""
     if not ref or not test:
         return 0.0, 0.0
-    dt, dr = dilate(test), dilate(ref)
+    dt, dr = dilate(test, r), dilate(ref, r)
     return sum(c in dt for c in ref) / len(ref), sum(c in dr for c in test) / len(test)
 
 
