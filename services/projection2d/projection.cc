@@ -223,10 +223,14 @@ void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams
       const float lim = s + step;  // NaN compares false
       const bool edge = (left > lim) | (right > lim) | (up[x] > lim) | (down[x] > lim);
       const int8_t c0 = out[x];
-      const int8_t on_floor = s < deep ? kNegative : (c0 == kUntraversableMark ? kObstacle : (edge ? kNegative : kFree));
+      const float lo = seen[x];
+      // A beam that went more than a step below the support passed beside it: the "floor" only
+      // covers part of the cell (a pit's rim, a wall face's top edge), and the cell holds a drop.
+      const bool drop_inside = lo < s - step;
+      const int8_t on_floor = (s < deep) | drop_inside | edge ? kNegative
+                                                              : (c0 == kUntraversableMark ? kObstacle : kFree);
       // No support: a beam below the floor is a hole; one down to the floor band without a hit
       // is a grazing floor between scan lines; otherwise the floor was not seen.
-      const float lo = seen[x];
       const int8_t no_floor = lo < deep ? kNegative : (lo <= support_max ? kGrazingMark : kUnknown);
       out[x] = c0 == kObstacle ? int8_t{kObstacle} : (s == s ? on_floor : no_floor);
     }

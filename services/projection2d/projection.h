@@ -11,7 +11,9 @@
 //     wall, a table top lower than the robot.
 //  3. NEGATIVE_OBSTACLE when s < z0 - step_height (pit bottom, stair treads), when there is no
 //     support but a beam passed below z0 - step_height (a hole: the floor is missing where the beams
-//     went), or when a 4-neighbour's support is more than step_height above s (a drop edge).
+//     went), when a beam passed more than step_height below s in the cell (the support covers only
+//     part of it: a pit's rim), or when a 4-neighbour's support is more than step_height above s
+//     (a drop edge).
 //  4. FREE when s exists (and is traversable, if the map's TRAVERSABLE flags are used), or when
 //     there is no support but the beams came down to the floor band (observed_z_min <= z0 +
 //     step_height) without a hit: a grazing floor between two scan lines (see 6).

@@ -154,6 +154,18 @@ TEST(Projection, PitIsANegativeObstacle) {
   EXPECT_EQ(at(g, 4, 0), tp::kFree);
 }
 
+TEST(Projection, RimCellWithAFloorEdgeAndAHoleIsNegative) {
+  // The top of the pit's wall (or a floor edge) fills part of the cell; beams went 0.3 m down
+  // beside it.
+  MapBuilder b(2, 1);
+  b.floor(0, 0);
+  b.block(1, 0, -0.01f, 0.06f);
+  b.seen(1, 0, -0.3f);
+  tp::NavGrid g = tp::project(b.m, robot(0.5));
+  EXPECT_EQ(at(g, 0, 0), tp::kFree);
+  EXPECT_EQ(at(g, 1, 0), tp::kNegative);
+}
+
 TEST(Projection, StairsDownAreNegative) {
   // The corridor: treads 0.17 m apart going down.
   MapBuilder b(5, 1);

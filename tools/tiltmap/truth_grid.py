@@ -200,3 +200,46 @@ def synthetic_mls(scans: list[dict], geom: GridGeometry, obs: SweepObservation |
         m.ncells = 0
         m.observed_z_min, m.observed_z_max = [], []
     return m
+
+
+# ------------------------------------------------------------------ helpers for tests and tools
+def geometry_of(body) -> GridGeometry:
+    """The grid of an mls_block_list_t's region (the projection's grid)."""
+    return GridGeometry(body.origin_x_m + body.min_i * body.cell_size_m, body.origin_y_m + body.min_j * body.cell_size_m,
+                        body.cell_size_m, body.ni, body.nj)
+
+
+def observation_of(body) -> SweepObservation:
+    """What an MLS map says was observed: its observed band per cell, and a cell with a block as hit."""
+    shape = (body.nj, body.ni)
+    if body.ncells == body.ni * body.nj and body.ncells > 0:
+        z_min = np.asarray(body.observed_z_min, dtype=float).reshape(shape)
+        z_max = np.asarray(body.observed_z_max, dtype=float).reshape(shape)
+    else:
+        z_min = np.full(shape, np.nan)
+        z_max = np.full(shape, np.nan)
+    hits = np.zeros(shape, dtype=np.int64)
+    if body.nblocks:
+        i = np.asarray(body.cell_i) - body.min_i
+        j = np.asarray(body.cell_j) - body.min_j
+        ok = (i >= 0) & (j >= 0) & (i < body.ni) & (j < body.nj)
+        np.add.at(hits, (j[ok], i[ok]), np.asarray(body.hits)[ok])
+    return SweepObservation(z_min, z_max, hits)
+
+
+def sweep_map(scene, geom: GridGeometry, pans_deg=(0.0,), noise_scale: float = 0.0, seed: int = 0):
+    """(scans, observation, synthetic mls_block_list_t) of one sweep per pan of the scene's robot."""
+    from .scene import synthetic_sweep
+    scans = [s for k, pan in enumerate(pans_deg)
+             for s in synthetic_sweep(scene, pan_deg=pan, noise_scale=noise_scale, seed=seed + k)]
+    obs = observe(scans, geom)
+    return scans, obs, synthetic_mls(scans, geom, obs)
+
+
+def box_cells(scene, name: str, geom: GridGeometry) -> np.ndarray:
+    """Mask [iy, ix] of the cells whose centre lies in the footprint of the named box (axis-aligned
+    boxes; a box thinner than a cell gets the cells it crosses)."""
+    box = next(b for b in scene.boxes if b.name == name)
+    gx, gy = geom.centres()
+    half = np.maximum(box.half[:2], geom.resolution / 2)
+    return (np.abs(gx - box.center[0]) <= half[0] + 1e-9) & (np.abs(gy - box.center[1]) <= half[1] + 1e-9)
