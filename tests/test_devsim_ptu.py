@@ -95,7 +95,8 @@ def test_await_returns_when_the_move_ends(unit):
         got += p.read(100)
     dt = time.monotonic() - t
     assert got == b"*\r\n*\r\n"
-    assert dt == pytest.approx(expect, abs=0.08)
+    assert unit.ptu.axes["P"].current().duration == pytest.approx(expect, abs=1e-9)
+    assert expect - 0.03 < dt < expect + 0.3          # never early; late only by the host's load
     assert talk(p, b"PP ") == b"* 5000\r\n"
 
 
