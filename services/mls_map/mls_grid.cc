@@ -160,6 +160,22 @@ size_t MlsGrid::memory_bytes() const {
          blocks_.capacity() * sizeof(Block);
 }
 
+void MlsGrid::refresh_band(Cell& c) const {
+  if (c.head == kNone) {
+    c.blocks_lo_mm = INT16_MAX;
+    c.blocks_hi_mm = INT16_MIN;
+    return;
+  }
+  float lo = blocks_[static_cast<size_t>(c.head)].bottom, hi = lo;
+  for (int32_t k = c.head; k != kNone; k = blocks_[static_cast<size_t>(k)].next) {
+    const Block& b = blocks_[static_cast<size_t>(k)];
+    lo = std::min({lo, b.bottom, b.z});
+    hi = std::max({hi, b.top, b.z});
+  }
+  c.blocks_lo_mm = static_cast<int16_t>(to_mm_lo(lo) - 1);
+  c.blocks_hi_mm = static_cast<int16_t>(to_mm_hi(hi) + 1);
+}
+
 // ------------------------------------------------------------------------------------ insertion
 float MlsGrid::carve_margin(float variance) const {
   return static_cast<float>(std::max(opt_.carve_margin_cells * opt_.cell_size_m,
@@ -217,7 +233,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const float oz_mm = oz * 1000.0f + 32768.0f, dz_mm = seg_dz * 1000.0f, pz_mm = pz * 1000.0f + 32768.0f;
   double t_enter = 0.0;
   float z_enter_mm = oz_mm;
-  const float hole_pad = static_cast<float>(opt_.cell_size_m) / 8.0f;
+  const float hole_pad_mm = static_cast<float>(opt_.cell_size_m) * 1000.0f / 8.0f + 1.0f;
   const RayLine line = RayLine::of(o, p);
   int64_t tile_i = INT64_MIN, tile_j = INT64_MIN;
   Cell* base = nullptr;
@@ -243,15 +259,13 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
     const int hi = static_cast<int>(std::max(z_enter_mm, z_exit_mm)) - 32767;
     if (lo < c.observed_lo_mm) c.observed_lo_mm = static_cast<int16_t>(lo);
     if (hi > c.observed_hi_mm) c.observed_hi_mm = static_cast<int16_t>(hi);
-    if (c.head != kNone && t_enter < t_stop) {
+    if (c.head != kNone && t_enter < t_stop &&
+        std::max(z_enter_mm, z_exit_mm) + hole_pad_mm >= static_cast<float>(c.blocks_lo_mm + 32768) &&
+        std::min(z_enter_mm, z_exit_mm) - hole_pad_mm <= static_cast<float>(c.blocks_hi_mm + 32768)) {
       const float za = oz + static_cast<float>(t_enter) * seg_dz;
       const float zc = oz + static_cast<float>(std::min(t_exit, t_stop)) * seg_dz;
       const float zl = std::min(za, zc), zh = std::max(za, zc);
-      // Most cells hold only a floor far below the beam: skip the call when the lowest block
-      // starts above the hole or is a patch below the ray's span.
-      const Block& first = blocks_[static_cast<size_t>(c.head)];
-      if (first.bottom <= zh + hole_pad && !(first.next == kNone && first.kind() == kHorizontal && first.z < zl))
-        carve_cell(c, zl, zh, last, pz, line);
+      carve_cell(c, zl, zh, last, pz, line);
     }
     if (last) break;
     t_enter = t_exit;
@@ -363,6 +377,7 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
       bi = b.next;
     }
   }
+  refresh_band(c);
 }
 
 void MlsGrid::kalman(Block& b, float px, float py, float pz, float variance) {
@@ -427,6 +442,7 @@ void MlsGrid::add_point(Cell& c, float px, float py, float pz, float variance) {
     nb.next = bi;
     if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
     ++stats_.blocks_created;
+    refresh_band(c);
     return;
   }
   // Two blocks (less than 2·cell apart) that the point joins become one.
@@ -442,6 +458,7 @@ void MlsGrid::add_point(Cell& c, float px, float py, float pz, float variance) {
   const bool was_horizontal = b.kind() == kHorizontal;
   kalman(b, px, py, pz, variance);
   if (was_horizontal && b.kind() == kVertical) ++stats_.became_vertical;
+  refresh_band(c);
 }
 
 // ------------------------------------------------------------------------------------ restore, merge
@@ -453,11 +470,12 @@ void MlsGrid::append_block(int64_t i, int64_t j, const Block& incoming) {
   nb.next = kNone;
   if (c.head == kNone) {
     c.head = ni;
-    return;
+  } else {
+    int32_t bi = c.head;
+    while (blocks_[static_cast<size_t>(bi)].next != kNone) bi = blocks_[static_cast<size_t>(bi)].next;
+    blocks_[static_cast<size_t>(bi)].next = ni;
   }
-  int32_t bi = c.head;
-  while (blocks_[static_cast<size_t>(bi)].next != kNone) bi = blocks_[static_cast<size_t>(bi)].next;
-  blocks_[static_cast<size_t>(bi)].next = ni;
+  refresh_band(c);
 }
 
 void MlsGrid::set_observed_mm(int64_t i, int64_t j, int16_t lo_mm, int16_t hi_mm) {
@@ -484,6 +502,7 @@ void MlsGrid::fuse_block(Cell& c, const Block& incoming) {
     nb = incoming;
     nb.next = bi;
     if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
+    refresh_band(c);
     return;
   }
   Block& b = blocks_[static_cast<size_t>(bi)];
@@ -494,6 +513,7 @@ void MlsGrid::fuse_block(Cell& c, const Block& incoming) {
     b.next = blocks_[static_cast<size_t>(other)].next;
     free_block(other);
   }
+  refresh_band(c);
 }
 
 void MlsGrid::merge(const MlsGrid& other) {

@@ -16,7 +16,7 @@ namespace tiltmap::mls {
 
 constexpr int kTileBits = 5;
 constexpr int kTileSide = 1 << kTileBits;          // 32 cells
-constexpr int kTileCells = kTileSide * kTileSide;  // 1024 cells, 8 KiB
+constexpr int kTileCells = kTileSide * kTileSide;  // 1024 cells, 12 KiB
 constexpr int32_t kNone = -1;
 
 enum Kind : uint8_t { kHorizontal = 0, kVertical = 1 };
@@ -42,12 +42,15 @@ struct Block {
 };
 static_assert(sizeof(Block) == 32, "Block layout");
 
-// A cell: the first (lowest) block and the observed band (mm), the lowest and highest z a beam
-// passed through or ended in.  8 bytes.
+// A cell: the first (lowest) block, the observed band (mm): the lowest and highest z a beam
+// passed through or ended in, and the band its blocks occupy (mm, rounded outwards), so that a
+// beam passing above or below every block never touches the block pool.  12 bytes.
 struct Cell {
   int32_t head = kNone;
   int16_t observed_lo_mm = INT16_MAX;  // > observed_hi_mm: never observed
   int16_t observed_hi_mm = INT16_MIN;
+  int16_t blocks_lo_mm = INT16_MAX;    // > blocks_hi_mm: no block
+  int16_t blocks_hi_mm = INT16_MIN;
   bool observed() const { return observed_lo_mm <= observed_hi_mm; }
 };
 
@@ -179,6 +182,7 @@ class MlsGrid {
   float vertical_radius_ = 0.0125f;
   void add_point(Cell& c, float px, float py, float pz, float variance);
   void fuse_block(Cell& c, const Block& incoming);
+  void refresh_band(Cell& c) const;
   static void kalman(Block& b, float px, float py, float pz, float variance);
   float carve_margin(float variance) const;
 };

@@ -256,7 +256,7 @@ TEST(MlsGridStorage, GrowsBeyondTheInitialExtentInTiles) {
   EXPECT_EQ(g.block_count(), 1u);
   EXPECT_NE(g.cell(g.cell_i(-3.2), g.cell_j(-3.1)), nullptr);
   EXPECT_LT(g.cell_i(-3.2), 0);
-  // One or two tiles (8 KiB each), not the bounding box of the whole grid.
+  // One or two tiles (12 KiB each), not the bounding box of the whole grid.
   EXPECT_LT(g.memory_bytes() - empty, 200000u);
   EXPECT_EQ(g.cell(150, 150), nullptr);
 }
