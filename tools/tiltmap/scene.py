@@ -194,20 +194,31 @@ class Scene:
     def raycast(self, origins: np.ndarray, dirs: np.ndarray, t: float | None = None,
                 max_range: float = math.inf, return_box: bool = False):
         """Distance along each ray (unit `dirs`) to the first box surface, inf where nothing is hit
-        within max_range.  Slab test in each box's frame, vectorised over rays."""
+        within max_range.  Slab test in each box's frame, vectorised over rays and boxes."""
         origins = np.atleast_2d(np.asarray(origins, dtype=float))
         dirs = np.atleast_2d(np.asarray(dirs, dtype=float))
         origins = np.broadcast_to(origins, dirs.shape)
+        visible = [k for k, b in enumerate(self.boxes) if b.visible(t)]
         best = np.full(len(dirs), math.inf)
         which = np.full(len(dirs), -1)
-        for k, box in enumerate(self.boxes):
-            if not box.visible(t):
-                continue
-            near, far, meets = box.slab_interval(origins, dirs)
-            hit = meets & (near > 1e-9)
-            closer = hit & (near < best)
-            best[closer] = near[closer]
-            which[closer] = k
+        if visible:
+            # all rays against all boxes at once: (rays, boxes, axis) arrays, one slab test
+            centers = np.array([self.boxes[k].center for k in visible])
+            rotations = np.array([self.boxes[k].rotation for k in visible])
+            halves = np.array([self.boxes[k].half for k in visible])
+            o = np.matmul(origins[None, :, :] - centers[:, None, :], rotations).transpose(1, 0, 2)
+            d = np.matmul(dirs[None, :, :], rotations).transpose(1, 0, 2)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t1 = (-halves - o) / d
+                t2 = (halves - o) / d
+            tmin = np.where(np.isnan(t1), -math.inf, np.minimum(t1, t2))
+            tmax = np.where(np.isnan(t2), math.inf, np.maximum(t1, t2))
+            outside = ((d == 0) & (np.abs(o) > halves)).any(axis=2)
+            near, far = tmin.max(axis=2), tmax.min(axis=2)
+            near = np.where((near <= far) & ~outside & (near > 1e-9), near, math.inf)
+            first = near.argmin(axis=1)
+            best = near[np.arange(len(dirs)), first]
+            which = np.where(np.isfinite(best), np.asarray(visible)[first], -1)
         best[best > max_range] = math.inf
         which[~np.isfinite(best)] = -1
         return (best, which) if return_box else best
