@@ -47,8 +47,8 @@ struct ScanKernel {
 };
 
 __attribute__((target_clones("avx2", "default")))
-void run_kernel(const ScanKernel& k, float* __restrict X, float* __restrict Y, float* __restrict Z,
-                float* __restrict VAR, int32_t* __restrict OI) {
+void run_kernel(const ScanKernel& k, float* __restrict XYZ, float* __restrict VAR,
+                int32_t* __restrict OI) {
   // Locals, so the compiler knows the stores cannot change them (and vectorises the loop).
   const float* __restrict tdt = k.step_dt;
   const float* __restrict cL = k.cL;
@@ -68,9 +68,9 @@ void run_kernel(const ScanKernel& k, float* __restrict X, float* __restrict Y, f
     const float fwd = r * cL[i] - back;
     const float q0 = cV * fwd - up * sV;
     const float lat = r * sL[i];
-    X[i] = rx + (cP * q0 - sP * lat);
-    Y[i] = ry + (sP * q0 + cP * lat);
-    Z[i] = h0 + (sV * fwd + up * cV);
+    XYZ[3 * i] = rx + (cP * q0 - sP * lat);
+    XYZ[3 * i + 1] = ry + (sP * q0 + cP * lat);
+    XYZ[3 * i + 2] = h0 + (sV * fwd + up * cV);
     // σ = max(10 mm, 1 %) (DESIGN §3), as (a + b + |a − b|)/2: no branch, so it vectorises.
     const float s1 = r * 0.01f;
     const float s = 0.5f * ((s1 + 0.010f) + __builtin_fabsf(s1 - 0.010f));
@@ -99,7 +99,12 @@ void PointBuffer::clear() {
 }
 
 ScanConverter::ScanConverter(const MountGeometry& mount, const ConverterOptions& options)
-    : mount_(mount), opt_(options) {}
+    : mount_(mount), opt_(options) {
+  // The tilt turn that moves the scan centre (rho from the tilt axis) by the origin tolerance.
+  const double rho = std::hypot(mount_.back, mount_.up);
+  tol_angle_ = rho > 0 ? 2 * std::asin(std::min(1.0, opt_.origin_tolerance_m / (2 * rho))) : 1e9;
+  tol_angle_ = std::max(tol_angle_, 1e-9);
+}
 
 void ScanConverter::ensure_table(const ScanTiming& t, int n) {
   if (t.first_step == tab_first_ && t.cluster == tab_cluster_ && n == tab_n_) return;
@@ -126,11 +131,11 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
                               double cP, double sP, double rx, double ry, double min_mm,
                               double max_mm, PointBuffer* out) {
   const int n = scan.n;
-  kx_.resize(n);
-  ky_.resize(n);
-  kz_.resize(n);
-  kvar_.resize(n);
-  koi_.resize(n);
+  // The kernel writes every reading in place; the invalid ones are squeezed out afterwards.
+  out->xyz.resize(3 * static_cast<size_t>(n));
+  out->variance.resize(n);
+  out->dt.resize(n);
+  out->origin_index.resize(n);
   const double step_dt = scan.timing.period_s / ScanTiming::kStepsPerRevolution;
   if (kdt_period_ != scan.timing.period_s || kdtf_.size() != static_cast<size_t>(n)) {
     kdt_period_ = scan.timing.period_s;
@@ -179,8 +184,7 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
   // chord 2·rho·sin(dV/2).  Readings are grouped in buckets of tilt `tol_angle` wide (the chord
   // of the tolerance) from the lowest tilt of the scan, each with the origin of its middle tilt:
   // every point's origin is within half the tolerance of its beam's own.
-  const double rho = std::hypot(mount_.back, mount_.up);
-  const double tol_angle = 2 * std::asin(std::min(1.0, opt_.origin_tolerance_m / (2 * rho)));
+  const double tol_angle = tol_angle_;
   const int nbuckets = static_cast<int>((V_hi - V_lo) / tol_angle) + 1;
   ScanKernel k{kdtf_.data(), cosLf_.data(), sinLf_.data(), scan.ranges_mm, 0, 0, 0, 0, 0, 0, 1, 0,
                static_cast<float>(cP), static_cast<float>(sP), static_cast<float>(rx),
@@ -198,7 +202,7 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
     k.cVm = static_cast<float>(std::cos(p.Vmid));
     k.sVm = static_cast<float>(std::sin(p.Vmid));
     k.V_rel_lo = static_cast<float>(V_lo - p.Vmid);
-    run_kernel(k, kx_.data(), ky_.data(), kz_.data(), kvar_.data(), koi_.data());
+    run_kernel(k, out->xyz.data(), out->variance.data(), out->origin_index.data());
   }
   out->origins.resize(3 * static_cast<size_t>(nbuckets));
   for (int b = 0; b < nbuckets; ++b) {
@@ -208,52 +212,45 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
     for (int c = 0; c < 3; ++c) out->origins[3 * b + c] = static_cast<float>(o[c]);
   }
 
-  // Keep the valid readings: their indices first (branch-free), then simple copy loops.
+  // Keep the valid readings (the common case: all of them, nothing to move).
   const int32_t* __restrict ranges = scan.ranges_mm;
   const int32_t lo_mm = static_cast<int32_t>(std::ceil(min_mm)), hi_mm = static_cast<int32_t>(std::floor(max_mm));
-  kidx_.resize(n);
-  int32_t* __restrict idx = kidx_.data();
+  float* X = out->xyz.data();
+  float* VAR = out->variance.data();
+  float* DT = out->dt.data();
+  int32_t* OI = out->origin_index.data();
+  const float* kdt = kdtf_.data();
+  const int32_t last_bucket = nbuckets - 1;
+  int invalid = 0;
+  for (int i = 0; i < n; ++i) invalid += (ranges[i] < lo_mm) | (ranges[i] > hi_mm);
   int m = 0;
-  for (int i = 0; i < n; ++i) {
-    idx[m] = i;
-    m += (ranges[i] >= lo_mm) & (ranges[i] <= hi_mm);
+  if (invalid == 0) {
+    std::copy(kdt, kdt + n, DT);
+    m = n;
   }
-  if (m < n) {
-    for (int i = 0; i < n; ++i) {
-      const int32_t r_mm = ranges[i];
-      if (r_mm >= lo_mm && r_mm <= hi_mm) continue;
+  for (int i = 0; i < n && invalid > 0; ++i) {
+    const int32_t r_mm = ranges[i];
+    if (r_mm < lo_mm || r_mm > hi_mm) {
       if (r_mm >= 0 && r_mm < 20) ++out->dropped_code[r_mm];
       else if (r_mm > hi_mm) ++out->dropped_far;
       else ++out->dropped_invalid;
+      continue;
     }
+    if (m != i) {  // in place: m < i, so nothing still needed is overwritten
+      X[3 * m] = X[3 * i];
+      X[3 * m + 1] = X[3 * i + 1];
+      X[3 * m + 2] = X[3 * i + 2];
+      VAR[m] = VAR[i];
+      OI[m] = OI[i];
+    }
+    DT[m] = kdt[i];
+    ++m;
   }
+  for (int j = 0; j < m; ++j) OI[j] = OI[j] < 0 ? 0 : (OI[j] > last_bucket ? last_bucket : OI[j]);
   out->xyz.resize(3 * static_cast<size_t>(m));
   out->variance.resize(m);
   out->dt.resize(m);
   out->origin_index.resize(m);
-  float* __restrict X = out->xyz.data();
-  float* __restrict VAR = out->variance.data();
-  float* __restrict DT = out->dt.data();
-  int32_t* __restrict OI = out->origin_index.data();
-  const float* __restrict kx = kx_.data();
-  const float* __restrict ky = ky_.data();
-  const float* __restrict kz = kz_.data();
-  const float* __restrict kvar = kvar_.data();
-  const int32_t* __restrict koi = koi_.data();
-  const float* __restrict kdt = kdtf_.data();
-  const int32_t last_bucket = nbuckets - 1;
-  for (int j = 0; j < m; ++j) {
-    const int i = idx[j];
-    X[3 * j] = kx[i];
-    X[3 * j + 1] = ky[i];
-    X[3 * j + 2] = kz[i];
-  }
-  for (int j = 0; j < m; ++j) VAR[j] = kvar[idx[j]];
-  for (int j = 0; j < m; ++j) DT[j] = kdt[idx[j]];
-  for (int j = 0; j < m; ++j) {
-    const int32_t b = koi[idx[j]];
-    OI[j] = b < 0 ? 0 : (b > last_bucket ? last_bucket : b);
-  }
 }
 
 ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pan,
@@ -278,6 +275,26 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   }
   const bool per_beam = opt_.algorithm == Algorithm::kPerBeam;
 
+  const double span = scan.timing.period_s * 1.001;
+  const bool pose_static = !per_beam || poses.static_during(t_s, t_end);
+  const double min_mm = opt_.min_range_m * 1e3, max_mm = opt_.max_range_m * 1e3;
+  double rx, ry, rth;
+  PoseHistory::Cursor pose_c(poses, t_s);
+  pose_c.at(0.0, &rx, &ry, &rth);
+  // Per beam, the common case is the pan (and the robot) still for the whole scan and the tilt in
+  // a few pieces of its move: the vectorised whole-scan path.
+  double pq[3] = {0, 0, 0};
+  const bool pan_quad = pan.quadratic_over(t_s, per_beam ? span : 0.0, pq);
+  if (!naive && pan_quad && pose_static && (!per_beam || (pq[1] == 0 && pq[2] == 0))) {
+    const double V0 = per_beam ? 0.0 : tilt.position(t_s, 0.0);
+    const double P = pq[0] + rth;
+    convert_general_ = false;
+    fast_scan(scan, per_beam ? &tilt : nullptr, V0, std::cos(P), std::sin(P), rx, ry, min_mm,
+              max_mm, out);
+    if (!convert_general_) return ConvertStatus::kOk;
+    out->reset_counters();
+  }
+
   // Output arrays sized for every reading, trimmed at the end (no per-point push_back).
   out->xyz.resize(3 * static_cast<size_t>(n));
   out->variance.resize(n);
@@ -291,34 +308,24 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   float* ORG = out->origins.data();
 
   AxisHistory::Cursor pan_c(pan, t_s), tilt_c(tilt, t_s);
-  PoseHistory::Cursor pose_c(poses, t_s);
-  const bool pose_static = !per_beam || poses.static_during(t_s, t_end);
-  double rx, ry, rth;
-  pose_c.at(0.0, &rx, &ry, &rth);
   // One pan/tilt for the scan (algorithms 1 and 2): at its start.
   double H = pan_c.position(0.0), V = tilt_c.position(0.0);
-  // Per beam, the common case is an axis at rest or in one piece of its move for the whole scan:
-  // then its angle is a quadratic in the reading's time, and at rest its cos/sin are constant.
-  const double span = scan.timing.period_s * 1.001;
-  double pq[3] = {H, 0, 0}, tq[3] = {V, 0, 0};
-  const bool pan_quad = !per_beam || pan.quadratic_over(t_s, span, pq);
+  // Otherwise an axis at rest or in one piece of its move for the whole scan has an angle
+  // quadratic in the reading's time, and at rest constant cos/sin.
+  double tq[3] = {V, 0, 0};
+  pq[0] = H;
+  pq[1] = pq[2] = 0;
+  const bool pan_q = !per_beam || pan.quadratic_over(t_s, span, pq);
   const bool tilt_quad = !per_beam || tilt.quadratic_over(t_s, span, tq);
-  const bool P_const = !per_beam || (pose_static && pan_quad && pq[1] == 0 && pq[2] == 0);
+  const bool P_const = !per_beam || (pose_static && pan_q && pq[1] == 0 && pq[2] == 0);
   const bool V_const = !per_beam || (tilt_quad && tq[1] == 0 && tq[2] == 0);
+  const bool pan_quad_beams = per_beam && pan_q;
   SinCosTracker trP, trV;
   double cP, sP, cV, sV;
   trP.eval(H + rth, &cP, &sP);
   trV.eval(V, &cV, &sV);
   if (per_beam && V_const) trV.eval(V = tq[0], &cV, &sV);
   if (per_beam && P_const) trP.eval((H = pq[0]) + rth, &cP, &sP);
-
-  const double min_mm = opt_.min_range_m * 1e3, max_mm = opt_.max_range_m * 1e3;
-  if (!naive && P_const) {
-    convert_general_ = false;
-    fast_scan(scan, per_beam ? &tilt : nullptr, V, cP, sP, rx, ry, min_mm, max_mm, out);
-    if (!convert_general_) return ConvertStatus::kOk;
-    out->reset_counters();
-  }
 
   const double tol2 = opt_.origin_tolerance_m * opt_.origin_tolerance_m;
   double last_o[3] = {1e300, 1e300, 1e300};
@@ -342,7 +349,7 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
     const double r = r_mm * 1e-3;
     if (per_beam) {
       if (!pose_static) pose_c.at(dt, &rx, &ry, &rth);
-      H = pan_quad ? pq[0] + dt * (pq[1] + dt * pq[2]) : pan_c.position(dt);
+      H = pan_quad_beams ? pq[0] + dt * (pq[1] + dt * pq[2]) : pan_c.position(dt);
       V = tilt_quad ? tq[0] + dt * (tq[1] + dt * tq[2]) : tilt_c.position(dt);
     }
     double p[3], o[3];

@@ -75,9 +75,9 @@ class ScanConverter {
   std::vector<double> cosL_, sinL_, step_;
   void ensure_table(const ScanTiming& t, int n);
   // Scratch of the vectorised whole-scan path (pan and robot still, tilt one quadratic).
-  std::vector<float> kx_, ky_, kz_, kvar_, kdtf_, cosLf_, sinLf_;
-  std::vector<int32_t> koi_, kidx_;
+  std::vector<float> kdtf_, cosLf_, sinLf_;
   bool convert_general_ = false;
+  double tol_angle_ = 0;
   double kdt_period_ = -1;
   // tilt == nullptr: the tilt is V_fixed for the whole scan (algorithms 1 and 2).
   void fast_scan(const ScanData& scan, const AxisHistory* tilt, double V_fixed, double cP,
