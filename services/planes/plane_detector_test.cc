@@ -205,9 +205,9 @@ TEST(DetectPlanes, ObliqueWallAndRamp) {
 TEST(DetectPlanes, CornerTakesEveryBlock) {
   std::mt19937_64 rng(9);
   BlockSet s;
-  add_patches(s, 0, 0.05, 2.0, 0.05, 2.0, [](double, double) { return 0.0; }, 0.002, rng);
-  add_wall(s, 1, 0.0, 0.0, 2.0, 0.0, 0.0, 2.5, 0.003, rng);
-  add_wall(s, 2, 0.0, 2.0, 0.0, 0.0, 0.0, 2.5, 0.003, rng);
+  add_patches(s, 0, 0.05, 3.0, 0.05, 3.0, [](double, double) { return 0.0; }, 0.002, rng);
+  add_wall(s, 1, 0.0, 0.0, 3.0, 0.0, 0.0, 2.5, 0.003, rng);
+  add_wall(s, 2, 0.0, 3.0, 0.0, 0.0, 0.0, 2.5, 0.003, rng);
   tp::PlaneResult r = tp::detect_planes(s.blocks, tp::PlaneOptions{});
   ASSERT_EQ(r.planes.size(), 3u);
   EXPECT_EQ(r.leftover.size(), 0u) << "blocks of the corner left over";
@@ -228,7 +228,7 @@ TEST(DetectPlanes, SimilarNormalTestNeedsFewerCandidates) {
   add_wall(s, 2, 0.0, 4.0, 0.0, 0.0, 0.0, 2.5, 0.004, rng);
   add_wall(s, 3, 4.0, 0.0, 4.0, 4.0, 0.0, 2.5, 0.004, rng);
   add_wall(s, 4, 4.0, 4.0, 0.0, 4.0, 0.0, 2.5, 0.004, rng);
-  add_wall(s, 5, 1.0, 1.0, 1.0, 3.5, 0.0, 1.0, 0.004, rng);  // a partition, 1 m high
+  add_wall(s, 5, 1.0, 0.5, 1.0, 3.5, 0.0, 1.0, 0.004, rng);  // a partition, 1 m high
   add_outliers(s, 100, rng);
   std::vector<TruePlane> truth = {{Vector3d::UnitZ(), 0.0}, {Vector3d::UnitY(), 0.0}, {Vector3d::UnitX(), 0.0},
                                   {Vector3d::UnitX(), 4.0}, {Vector3d::UnitY(), 4.0}, {Vector3d::UnitX(), 1.0}};

@@ -216,10 +216,15 @@ def face_block_counts(scene, blocks: dict[str, np.ndarray], tol: float = 0.03) -
     for k, f in enumerate(faces):
         d = np.abs(c @ f.normal - f.offset)
         face_vertical = abs(f.normal[2]) < 0.5
-        ok = (d <= tol) & (vertical == face_vertical) & f.contains(c - np.outer(c @ f.normal - f.offset, f.normal),
-                                                                   tol=0.05)
-        closer = ok & (d < best)
-        best[closer] = d[closer]
+        rel = c - f.center
+        outside = (np.maximum(np.abs(rel @ f.axis_u) - f.half_u, 0) +
+                   np.maximum(np.abs(rel @ f.axis_v) - f.half_v, 0))
+        # nearest by distance plus how far outside the face's extent (a block at the edge of two
+        # coplanar faces goes to the one it is on)
+        key = d + outside
+        ok = (d <= tol) & (outside <= 0.05) & (vertical == face_vertical)
+        closer = ok & (key < best)
+        best[closer] = key[closer]
         which[closer] = k
     counts = np.bincount(which[which >= 0], minlength=len(faces))
     return [(f, int(counts[k])) for k, f in enumerate(faces)]
