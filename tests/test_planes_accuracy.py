@@ -65,11 +65,11 @@ def test_planes_of_one_sweep(tmp_path, scene_name):
 
 
 def test_corner_takes_every_block(tmp_path):
-    """Thesis fig. 7.8: floor and two walls of the office's corner (x, y < 1.5 m) take all of it."""
+    """Thesis fig. 7.8: floor and two walls of the office's corner (x, y < 2.9 m) take all of it."""
     scene = Scene.load(paths.SCENES / "office.json")
     blocks = pio.blocks_from_faces(scene, spacing=0.025)
     c = pio.block_centres(blocks)
-    keep = (c[:, 0] < 1.5) & (c[:, 1] < 1.5) & (c[:, 2] < 2.55)
+    keep = (c[:, 0] < 2.9) & (c[:, 1] < 2.9) & (c[:, 2] < 2.55)
     corner = {k: (v[keep] if isinstance(v, np.ndarray) else v) for k, v in blocks.items()}
     planes, log = run_offline(tmp_path, corner)
     assert len(planes) == 3, log
