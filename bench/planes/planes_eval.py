@@ -1,0 +1,65 @@
+"""The planes benchmark (issue 6): the office snapshot through our extraction (similar-normal test
+and the original test) and through CGAL's Efficient RANSAC on the same block centres and normals
+(tiltmap-planes-bench), each judged against the scene's faces.  Prints `name: value unit` lines.
+
+The office snapshot is the map of one simulated sweep (scene.synthetic_sweep binned as the MLS
+map holds it, tiltmap.planes_io.blocks_from_sweep), or a snapshot file given as the first argument."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tiltmap import paths
+from tiltmap import planes_io as pio
+from tiltmap.scene import Scene
+from tiltmap.snapshot import decode_snapshot
+from tiltmap_lcm import mls_snapshot_t
+
+
+def main() -> int:
+    work = paths.BUILD / "bench_planes"
+    work.mkdir(parents=True, exist_ok=True)
+    scene = Scene.load(paths.SCENES / "office.json")
+    if len(sys.argv) > 1:
+        snap_path = Path(sys.argv[1])
+        blocks = pio.blocks_of_list(decode_snapshot(mls_snapshot_t.decode(snap_path.read_bytes())))
+        source = snap_path.name
+    else:
+        snap_path = work / "office_sweep.snap"
+        blocks = pio.blocks_from_sweep(scene)
+        snap_path.write_bytes(pio.snapshot_msg(blocks).encode())
+        source = "one simulated sweep"
+    r = subprocess.run([str(paths.binary("tiltmap-planes-bench")), "--config",
+                        str(paths.REPO / "services" / "planes" / "planes.toml"), "--input", str(snap_path),
+                        "--repeat", "21"], capture_output=True, text=True, timeout=600)
+    if r.returncode != 0:
+        print(r.stderr, file=sys.stderr)
+        return 1
+    res = json.loads(r.stdout)
+    judged = {k: pio.judge(scene, blocks, res[k]["planes"]) for k in ("similar", "original", "cgal")}
+    major = judged["similar"]["major"]
+    print(f"# office snapshot ({source}): {res['nblocks']} blocks, {major} true faces with >= 50 blocks")
+    ours = res["similar"]["ms"]
+    ransac_ours = max(1e-3, ours - res["normals_ms"])
+    print(f"planes.ms_per_snapshot: {ours:.2f} ms")
+    print(f"planes.ms_per_snapshot_best: {res['similar']['ms_min']:.2f} ms")
+    print(f"planes.normals_ms: {res['normals_ms']:.2f} ms")
+    print(f"planes.ms_original_test: {res['original']['ms']:.2f} ms")
+    print(f"planes.candidates_similar: {res['similar']['candidates']} candidates")
+    print(f"planes.candidates_original: {res['original']['candidates']} candidates")
+    print(f"planes.cgal_ms: {res['cgal']['ms']:.2f} ms")
+    # Same input for both (block centres + our normals): RANSAC against RANSAC; and with the
+    # normals' time added to both sides.
+    print(f"planes.speedup_vs_cgal: {res['cgal']['ms'] / ransac_ours:.1f} x")
+    print(f"planes.speedup_vs_cgal_with_normals: {(res['cgal']['ms'] + res['normals_ms']) / ours:.1f} x")
+    for k in ("similar", "original", "cgal"):
+        j = judged[k]
+        print(f"planes.{k}_true_found: {len(j['found'])} of {major}")
+        print(f"planes.{k}_false: {len(j['false'])} planes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
