@@ -75,11 +75,12 @@ def test_office_grid_against_truth(bus, office):
 
     # Legs, box, shelf sides and the walls the sweep reached: obstacles.
     for name in ("table_leg0", "table_leg1", "table_leg2", "table_leg3", "box", "shelf_side_a", "shelf_side_b"):
-        cells = tg.box_cells(scene, name, OFFICE_GEOM) & (obs.hits > 0)
+        cells = tg.box_cells(scene, name, OFFICE_GEOM) & (truth == nav_io.OBSTACLE)
         assert cells.any(), name
         assert (grid.classes[cells] == nav_io.OBSTACLE).mean() >= 0.9, name
-    wall_hits = tg.box_cells(scene, "wall_north", OFFICE_GEOM) & (obs.hits > 0)
-    assert wall_hits.sum() >= 60 and (grid.classes[wall_hits] == nav_io.OBSTACLE).mean() >= 0.97
+    for name, least in (("wall_north", 60),):  # the south one is mostly behind the shelf and the box
+        wall = tg.box_cells(scene, name, OFFICE_GEOM) & (truth == nav_io.OBSTACLE)
+        assert wall.sum() >= least and (grid.classes[wall] == nav_io.OBSTACLE).mean() >= 0.97, name
 
     # A 0.5 m robot passes under the 0.75 m table top: the floor between the legs is free.
     under = tg.box_cells(scene, "table_top", OFFICE_GEOM) & (truth == nav_io.FREE)
@@ -118,7 +119,8 @@ def test_corridor_stairs_are_negative(bus, corridor):
         assert seen.sum() >= 20, name
         assert (grid.classes[seen] == nav_io.FREE).sum() == 0, name
         assert (grid.classes[seen] == nav_io.NEGATIVE).mean() >= 0.97, name
-    bench = tg.box_cells(scene, "bench", CORRIDOR_GEOM) & (obs.hits > 0)
+    bench = tg.box_cells(scene, "bench", CORRIDOR_GEOM) & (truth == nav_io.OBSTACLE)
+    assert bench.sum() >= 20
     assert (grid.classes[bench] == nav_io.OBSTACLE).mean() >= 0.9
     # The shelf at 1.5 m is above any robot here: the floor under it is free.
     under_shelf = tg.box_cells(scene, "shelf", CORRIDOR_GEOM) & (truth == nav_io.FREE)
@@ -132,9 +134,10 @@ def test_hostile_input_is_counted_not_fatal(bus, corridor):
     bad.utime, bad.seq, bad.encoding, bad.payload, bad.nbytes = 1, 1, 1, b"not zlib at all", 15
     bus.publish("MLS_SNAPSHOT", bad)
     bus.publish("MLS_SNAPSHOT", b"\x00\x01garbage that is no LCM message")
-    lying = snapshot_of(body, seq=2)
-    lying.nbytes += 7
-    bus.publish("MLS_SNAPSHOT", lying)
+    import copy
+    lying_body = copy.copy(body)  # a body whose observed band disagrees with its region
+    lying_body.ncells, lying_body.observed_z_min, lying_body.observed_z_max = 3, [0.0] * 3, [0.0] * 3
+    bus.publish("MLS_SNAPSHOT", snapshot_of(lying_body, seq=2))
     p = projection_params_t()
     p.utime, p.robot_size_m, p.step_height_m = 1, 0.05, 0.10  # smaller than the step: refused
     bus.publish("PROJECTION_PARAMS", p)

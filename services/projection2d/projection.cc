@@ -224,9 +224,10 @@ void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams
       const bool edge = (left > lim) | (right > lim) | (up[x] > lim) | (down[x] > lim);
       const int8_t c0 = out[x];
       const float lo = seen[x];
-      // A beam that went more than a step below the support passed beside it: the "floor" only
-      // covers part of the cell (a pit's rim, a wall face's top edge), and the cell holds a drop.
-      const bool drop_inside = lo < s - step;
+      // A beam that went more than a step below the support, or below the nominal floor band,
+      // passed beside it: the "floor" only covers part of the cell (a pit's rim, the top edge of
+      // a wall face), and the cell holds a drop.
+      const bool drop_inside = lo < std::max(s - step, deep);
       const int8_t on_floor = (s < deep) | drop_inside | edge ? kNegative
                                                               : (c0 == kUntraversableMark ? kObstacle : kFree);
       // No support: a beam below the floor is a hole; one down to the floor band without a hit

@@ -6,7 +6,8 @@ The physical class of a cell comes from the solid intervals on the vertical line
 obstacle when a solid reaches into (support + step_height, support + robot_size); negative when the
 support is lower than floor_z - step_height (or there is none: a hole); free otherwise.  A cell keeps
 its class only when the beams could see what decides it (`SweepObservation`): the floor level for a
-free cell, below the floor for a negative one, a hit for an obstacle; otherwise it is unknown.
+free cell, below the floor for a negative one, a hit and the band for an obstacle; otherwise it is
+unknown.
 
 Also `synthetic_mls`: an MLS block list built directly from a sweep's exact points (hits clustered
 per cell, observed band from the rays), for tests that must not wait for the map server."""
@@ -134,7 +135,9 @@ def truth_classes(scene, geom: GridGeometry, obs: SweepObservation, robot_size: 
         below_seen = obs.z_min < floor_z - step_height
     out[(phys == FREE) & floor_seen] = FREE
     out[(phys == NEGATIVE) & below_seen] = NEGATIVE
-    out[(phys == OBSTACLE) & (obs.hits > 0)] = OBSTACLE
+    with np.errstate(invalid="ignore"):
+        band_seen = obs.z_min < floor_z + robot_size  # a beam reached down into the band
+    out[(phys == OBSTACLE) & (obs.hits > 0) & band_seen] = OBSTACLE
     return out
 
 
