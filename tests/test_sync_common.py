@@ -190,3 +190,95 @@ def write_lcmlog(path, events):
     for utime, channel, data in events:
         log.write_event(utime, channel, data)
     log.close()
+
+
+# -------------------------------------------------------------- the real chain on devsim
+def chain_available() -> str | None:
+    """None when devsim and both drivers are there; else the reason the chain cannot run."""
+    if not (REPO / "tools" / "devsim").exists():
+        return "tools/devsim is not there yet (issue Devices)"
+    for mod in ("laser_driver", "ptu_driver"):
+        if not (REPO / "services" / mod / "__main__.py").exists():
+            return f"services/{mod} is not there yet (issue Devices)"
+    if not sync_binary().exists():
+        return "tiltmap-sync not built"
+    return None
+
+
+def run_chain_sweep(bus, scene_path, algorithms=(3, 2), tilt_init=-45.0, tilt_end=15.0,
+                    tilt_inc=0.5, pan=0.0, noise_scale=0.0, timeout=90.0):
+    """devsim (noise off) -> laser and PTU drivers -> sync on `bus`; one sweep requested from the
+    first algorithm's sync, the others convert the same scans on their own POINTS channels.
+    Returns ({algorithm: [point_cloud_t of the sweep]}, final sweep_status_t)."""
+    import json
+    from tiltmap_lcm import sweep_request_t, sweep_status_t
+    scene = json.loads(Path(scene_path).read_text())
+    rx, ry = scene["robot"]["x"], scene["robot"]["y"]
+    th = scene["robot"].get("theta_deg", 0.0)
+    h0 = scene.get("mount", {}).get("h0", 1.0)
+    py = str(REPO / ".venv" / "bin" / "python")
+    wd = bus.workdir
+    channels = {"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t}
+    for a in algorithms:
+        channels[f"POINTS_ALG{a}"] = point_cloud_t
+    lis = bus.listen(channels)
+    bus.spawn([REPO / "tools" / "devsim", "--scene", scene_path, "--laser-link", wd / "laser",
+               "--ptu-link", wd / "ptu", "--noise-scale", str(noise_scale), "--seed", "1"], "devsim")
+    deadline = time.monotonic() + 20
+    while not ((wd / "laser").exists() and (wd / "ptu").exists()):
+        if time.monotonic() > deadline:
+            raise AssertionError("devsim made no pty links")
+        time.sleep(0.1)
+    bus.spawn([py, "-m", "tiltmap.laser_driver", "--port", wd / "laser"], "laser_driver")
+    bus.spawn([py, "-m", "tiltmap.ptu_driver", "--port", wd / "ptu"], "ptu_driver")
+    procs = {}
+    for k, a in enumerate(algorithms):
+        sets = [f"robot_laser_height={h0 * 1000}", f"robot_pos_x={rx * 1000}", f"robot_pos_y={ry * 1000}",
+                f"robot_angle={th}", f"sync.algorithm={a}", f"channels.points=\"POINTS_ALG{a}\"",
+                f"name=\"sync{a}\""]
+        if k > 0:  # only the first one runs sweeps
+            sets += ["channels.sweep_request=\"SWEEP_REQUEST_NONE\"", "channels.sweep_status=\"SWEEP_STATUS_NONE\""]
+        procs[a] = spawn_sync(bus, *sets, name=f"sync{a}")
+    first = f"POINTS_ALG{algorithms[0]}"
+    try:
+        lis.wait_for(first, timeout=40)  # scans flow and the PTU's position is known
+    except TimeoutError:
+        raise AssertionError("no POINTS from sync: " + "; ".join(
+            f"{n}: {bus.log_of(p)[-400:]}" for n, p in zip(["devsim", "laser", "ptu"], bus.processes[:3])))
+    req = sweep_request_t()
+    req.utime, req.request_id, req.sender = now_us(), 4242, "test_sync"
+    req.pans_rad, req.npans = [math.radians(pan)], 1
+    req.tilt_init_rad, req.tilt_end_rad = math.radians(tilt_init), math.radians(tilt_end)
+    req.tilt_inc_rad = math.radians(tilt_inc)
+    bus.publish("SWEEP_REQUEST", req)
+    final = lis.wait_for("SWEEP_STATUS", lambda s: s.request_id == 4242 and s.state in
+                         (sweep_status_t.DONE, sweep_status_t.FAILED), timeout)
+    time.sleep(0.5)
+    clouds = {}
+    sweep = [m for m in lis.messages[first] if m.sweep_id == final.sweep_id]
+    seqs = {m.scan_seq for m in sweep}
+    for a in algorithms:
+        clouds[a] = [m for m in lis.messages[f"POINTS_ALG{a}"] if m.scan_seq in seqs]
+    return clouds, final
+
+
+def truth_errors(scene, clouds, max_range=4.5):
+    """Distance (m) of every point within max_range of its origin to the nearest true surface."""
+    xyz = np.concatenate([cloud_xyz(m) for m in clouds])
+    origin = np.concatenate([cloud_origins(m) for m in clouds])
+    near = np.linalg.norm(xyz - origin, axis=1) <= max_range
+    return scene.distance_to_surfaces(xyz[near])
+
+
+def alg2_displacement(clouds_a, clouds_b, max_range=4.5):
+    """Per-point distance between two conversions of the same scans (same readings kept)."""
+    out = []
+    by_seq = {m.scan_seq: m for m in clouds_b}
+    for m in clouds_a:
+        o = by_seq.get(m.scan_seq)
+        if o is None or o.npoints != m.npoints:
+            continue
+        a, b = cloud_xyz(m), cloud_xyz(o)
+        near = np.linalg.norm(b - cloud_origins(o), axis=1) <= max_range
+        out.append(np.linalg.norm(a - b, axis=1)[near])
+    return np.concatenate(out)
