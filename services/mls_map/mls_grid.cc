@@ -229,25 +229,33 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   double next_j = ddy > 0 ? (static_cast<double>(j) + 1 - foy) * delta_j
                 : ddy < 0 ? (foy - static_cast<double>(j)) * delta_j : inf;
   const int64_t n = std::llabs(ie - i) + std::llabs(je - j);
-  // mm + 32768 keeps every height positive (|z| <= 30 m), so truncation is floor.
-  const float oz_mm = oz * 1000.0f + 32768.0f, dz_mm = seg_dz * 1000.0f, pz_mm = pz * 1000.0f + 32768.0f;
-  double t_enter = 0.0;
-  float z_enter_mm = oz_mm;
-  const float hole_pad_mm = static_cast<float>(opt_.cell_size_m) * 1000.0f / 8.0f + 1.0f;
+  // The stepping runs in fixed point (t in units of 2^-32, heights in mm/1024 plus 32768 mm so
+  // they stay positive, |z| <= 30 m): integer compares and adds keep the step's dependency chain
+  // short; floats are only computed where a cell holds blocks in the beam's band.
+  constexpr double kT = 4294967296.0;  // 2^32
+  constexpr int64_t kFar = INT64_C(1) << 60;
+  const double oz_mm = oz * 1000.0 + 32768.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
+  auto t_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::llround(std::min(t, 1e6) * kT)) : kFar; };
+  auto z_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::llround((oz_mm + std::min(t, 1e6) * dz_mm) * 1024.0)) : 0; };
+  int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
+  const int64_t di_fx = t_fx(delta_i), dj_fx = t_fx(delta_j);
+  int64_t zi_fx = z_fx(next_i), zj_fx = z_fx(next_j);
+  const int64_t dzi_fx = std::isfinite(delta_i) ? static_cast<int64_t>(std::llround(delta_i * dz_mm * 1024.0)) : 0;
+  const int64_t dzj_fx = std::isfinite(delta_j) ? static_cast<int64_t>(std::llround(delta_j * dz_mm * 1024.0)) : 0;
+  const int64_t pz_fx = static_cast<int64_t>(std::llround((pz * 1000.0 + 32768.0) * 1024.0));
+  const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
+  const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
   const RayLine line = RayLine::of(o, p);
+  int64_t t_enter_fx = 0;
+  int64_t z_enter_fx = static_cast<int64_t>(std::llround(oz_mm * 1024.0));
   int64_t tile_i = INT64_MIN, tile_j = INT64_MIN;
   Cell* base = nullptr;
   for (int64_t k = 0;; ++k) {
     const bool last = k == n;
-    bool along_i = false;
-    double t_exit = 1.0;
-    if (!last) {
-      // Branch-free: which side is left first is a coin toss on diagonal rays, and a
-      // mispredicted branch per cell would cost more than the rest of the step.
-      along_i = (j == je) | ((i != ie) & (next_i <= next_j));
-      t_exit = std::max(t_enter, std::min(along_i ? next_i : next_j, 1.0));
-    }
-    const float z_exit_mm = last ? pz_mm : oz_mm + static_cast<float>(t_exit) * dz_mm;
+    // Branch-free choice of the side left first (a coin toss on diagonal rays).
+    const bool along_i = !last && ((j == je) | ((i != ie) & (ni_fx <= nj_fx)));
+    const int64_t t_exit_fx = last ? static_cast<int64_t>(kT) : (along_i ? ni_fx : nj_fx);
+    const int64_t z_exit_fx = last ? pz_fx : (along_i ? zi_fx : zj_fx);
     const int64_t ti = i >> kTileBits, tj = j >> kTileBits;
     if (ti != tile_i || tj != tile_j) {
       base = tile_cells(ti, tj);
@@ -255,25 +263,31 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
       tile_j = tj;
     }
     Cell& c = base[local_index(i, j)];
-    const int lo = static_cast<int>(std::min(z_enter_mm, z_exit_mm)) - 32768;
-    const int hi = static_cast<int>(std::max(z_enter_mm, z_exit_mm)) - 32767;
-    if (lo < c.observed_lo_mm) c.observed_lo_mm = static_cast<int16_t>(lo);
-    if (hi > c.observed_hi_mm) c.observed_hi_mm = static_cast<int16_t>(hi);
-    if (c.head != kNone && t_enter < t_stop &&
-        std::max(z_enter_mm, z_exit_mm) + hole_pad_mm >= static_cast<float>(c.blocks_lo_mm + 32768) &&
-        std::min(z_enter_mm, z_exit_mm) - hole_pad_mm <= static_cast<float>(c.blocks_hi_mm + 32768)) {
+    const int64_t zmin_fx = std::min(z_enter_fx, z_exit_fx), zmax_fx = std::max(z_enter_fx, z_exit_fx);
+    const int lo = static_cast<int>(zmin_fx >> 10) - 32768;
+    const int hi = static_cast<int>(zmax_fx >> 10) - 32767;
+    // Unconditional stores: whether a beam widens a cell's band is a coin toss too.
+    c.observed_lo_mm = static_cast<int16_t>(std::min<int>(lo, c.observed_lo_mm));
+    c.observed_hi_mm = static_cast<int16_t>(std::max<int>(hi, c.observed_hi_mm));
+    if (c.head != kNone && t_enter_fx < t_stop_fx &&
+        zmax_fx + pad_fx >= (static_cast<int64_t>(c.blocks_lo_mm) + 32768) * 1024 &&
+        zmin_fx - pad_fx <= (static_cast<int64_t>(c.blocks_hi_mm) + 32768) * 1024) {
+      const double t_enter = static_cast<double>(t_enter_fx) / kT;
+      const double t_exit = std::min(static_cast<double>(t_exit_fx) / kT, 1.0);
       const float za = oz + static_cast<float>(t_enter) * seg_dz;
       const float zc = oz + static_cast<float>(std::min(t_exit, t_stop)) * seg_dz;
       const float zl = std::min(za, zc), zh = std::max(za, zc);
       carve_cell(c, zl, zh, last, pz, line);
     }
     if (last) break;
-    t_enter = t_exit;
-    z_enter_mm = z_exit_mm;
+    t_enter_fx = t_exit_fx;
+    z_enter_fx = z_exit_fx;
     i += along_i ? step_i : 0;
     j += along_i ? 0 : step_j;
-    next_i += along_i ? delta_i : 0.0;
-    next_j += along_i ? 0.0 : delta_j;
+    ni_fx += along_i ? di_fx : 0;
+    nj_fx += along_i ? 0 : dj_fx;
+    zi_fx += along_i ? dzi_fx : 0;
+    zj_fx += along_i ? 0 : dzj_fx;
   }
   stats_.cells_traversed += n + 1;
   // A block is a height estimate: what the point tells about z is the beam's variance projected
