@@ -4,6 +4,8 @@
 #include <cmath>
 #include <limits>
 
+#include <immintrin.h>
+
 namespace tiltmap::sync {
 namespace {
 
@@ -46,9 +48,9 @@ struct ScanKernel {
   float V_rel_lo, inv_tol;          // origin bucket = floor((tilt − Vmid − V_rel_lo) / tol)
 };
 
-__attribute__((target_clones("avx2", "default")))
-void run_kernel(const ScanKernel& k, float* __restrict XYZ, float* __restrict VAR,
-                int32_t* __restrict OI) {
+__attribute__((target_clones("avx512f", "avx2", "default")))
+void run_kernel(const ScanKernel& k, float* __restrict X, float* __restrict Y, float* __restrict Z,
+                float* __restrict VAR, int32_t* __restrict OI) {
   // Locals, so the compiler knows the stores cannot change them (and vectorises the loop).
   const float* __restrict tdt = k.step_dt;
   const float* __restrict cL = k.cL;
@@ -68,14 +70,37 @@ void run_kernel(const ScanKernel& k, float* __restrict XYZ, float* __restrict VA
     const float fwd = r * cL[i] - back;
     const float q0 = cV * fwd - up * sV;
     const float lat = r * sL[i];
-    XYZ[3 * i] = rx + (cP * q0 - sP * lat);
-    XYZ[3 * i + 1] = ry + (sP * q0 + cP * lat);
-    XYZ[3 * i + 2] = h0 + (sV * fwd + up * cV);
+    X[i] = rx + (cP * q0 - sP * lat);
+    Y[i] = ry + (sP * q0 + cP * lat);
+    Z[i] = h0 + (sV * fwd + up * cV);
     // σ = max(10 mm, 1 %) (DESIGN §3), as (a + b + |a − b|)/2: no branch, so it vectorises.
     const float s1 = r * 0.01f;
     const float s = 0.5f * ((s1 + 0.010f) + __builtin_fabsf(s1 - 0.010f));
     VAR[i] = s * s;
     OI[i] = static_cast<int32_t>((d - V_rel_lo) * inv_tol);
+  }
+}
+
+// Planar x, y, z to interleaved xyz, four points at a time with SSE shuffles (a plain loop
+// would store each float on its own).
+void interleave_xyz(const float* x, const float* y, const float* z, int n, float* out) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const __m128 vx = _mm_loadu_ps(x + i), vy = _mm_loadu_ps(y + i), vz = _mm_loadu_ps(z + i);
+    const __m128 xy0 = _mm_unpacklo_ps(vx, vy);                            // x0 y0 x1 y1
+    const __m128 xy1 = _mm_unpackhi_ps(vx, vy);                            // x2 y2 x3 y3
+    const __m128 t0 = _mm_shuffle_ps(vz, xy0, _MM_SHUFFLE(2, 2, 0, 0));    // z0 z0 x1 x1
+    const __m128 t1 = _mm_shuffle_ps(xy0, vz, _MM_SHUFFLE(1, 1, 3, 3));    // y1 y1 z1 z1
+    const __m128 t2 = _mm_shuffle_ps(vz, xy1, _MM_SHUFFLE(2, 2, 2, 2));    // z2 z2 x3 x3
+    const __m128 t3 = _mm_shuffle_ps(xy1, vz, _MM_SHUFFLE(3, 3, 3, 3));    // y3 y3 z3 z3
+    _mm_storeu_ps(out + 3 * i, _mm_shuffle_ps(xy0, t0, _MM_SHUFFLE(2, 0, 1, 0)));      // x0 y0 z0 x1
+    _mm_storeu_ps(out + 3 * i + 4, _mm_shuffle_ps(t1, xy1, _MM_SHUFFLE(1, 0, 2, 0)));  // y1 z1 x2 y2
+    _mm_storeu_ps(out + 3 * i + 8, _mm_shuffle_ps(t2, t3, _MM_SHUFFLE(2, 0, 2, 0)));   // z2 x3 y3 z3
+  }
+  for (; i < n; ++i) {
+    out[3 * i] = x[i];
+    out[3 * i + 1] = y[i];
+    out[3 * i + 2] = z[i];
   }
 }
 
@@ -132,6 +157,9 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
                               double max_mm, PointBuffer* out) {
   const int n = scan.n;
   // The kernel writes every reading in place; the invalid ones are squeezed out afterwards.
+  kx_.resize(n);
+  ky_.resize(n);
+  kz_.resize(n);
   out->xyz.resize(3 * static_cast<size_t>(n));
   out->variance.resize(n);
   out->dt.resize(n);
@@ -202,7 +230,7 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
     k.cVm = static_cast<float>(std::cos(p.Vmid));
     k.sVm = static_cast<float>(std::sin(p.Vmid));
     k.V_rel_lo = static_cast<float>(V_lo - p.Vmid);
-    run_kernel(k, out->xyz.data(), out->variance.data(), out->origin_index.data());
+    run_kernel(k, kx_.data(), ky_.data(), kz_.data(), out->variance.data(), out->origin_index.data());
   }
   out->origins.resize(3 * static_cast<size_t>(nbuckets));
   for (int b = 0; b < nbuckets; ++b) {
@@ -211,6 +239,8 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
     beam_point(mount_, cP, sP, std::cos(V), std::sin(V), 1, 0, 0, rx, ry, p, o);
     for (int c = 0; c < 3; ++c) out->origins[3 * b + c] = static_cast<float>(o[c]);
   }
+
+  interleave_xyz(kx_.data(), ky_.data(), kz_.data(), n, out->xyz.data());
 
   // Keep the valid readings (the common case: all of them, nothing to move).
   const int32_t* __restrict ranges = scan.ranges_mm;

@@ -75,7 +75,7 @@ class ScanConverter {
   std::vector<double> cosL_, sinL_, step_;
   void ensure_table(const ScanTiming& t, int n);
   // Scratch of the vectorised whole-scan path (pan and robot still, tilt one quadratic).
-  std::vector<float> kdtf_, cosLf_, sinLf_;
+  std::vector<float> kx_, ky_, kz_, kdtf_, cosLf_, sinLf_;
   bool convert_general_ = false;
   double tol_angle_ = 0;
   double kdt_period_ = -1;
