@@ -339,6 +339,12 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   };
   rebuild();
 
+  // The tilt axis; the scan centre turns around it 0.11 m away (DESIGN §4).
+  auto through_sensor = [&](const Plane& p) {
+    if (!std::isfinite(opt.sensor_x_m) || !std::isfinite(opt.sensor_y_m)) return false;
+    Eigen::Vector3d sensor(opt.sensor_x_m, opt.sensor_y_m, opt.sensor_height_m);
+    return std::fabs(p.normal.dot(sensor - p.point)) < opt.fan_distance_m;
+  };
   std::vector<Candidate> live;
   std::vector<int> near;
   int64_t fruitless_draws = 0;
@@ -426,6 +432,14 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
       plane.normal = nn;
       members.swap(again);
     }
+    if (through_sensor(plane)) {
+      // The fan of a scan line, not a surface: its blocks retire (left over, never drawn again).
+      ++result.fans_refused;
+      for (int k : members) assigned[k] = 2;
+      live.clear();
+      rebuild();
+      continue;
+    }
     if (opt.split_components) members = largest_component(blocks, members, r);
     if (int(members.size()) < tau) continue;  // a candidate that falls apart is not a plane
     refit_trimmed(blocks, normals, members, plane.point, plane.normal);
@@ -451,9 +465,24 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     rebuild();
   }
 
-  // One surface can come out twice, once from vertical blocks and once from patches (a far wall
-  // whose sparse scan lines left single-hit patches on it): coplanar planes become one.
+  // One surface can come out twice: once from vertical blocks and once from patches (a far wall
+  // whose sparse scan lines left single-hit patches on it), or as parallel layers a few cm apart
+  // (a noisy map spreads a far wall's hits over the cells in front of and behind it).  Coplanar
+  // planes become one; so do parallel ones within merge_distance whose blocks lie side by side.
   const double cos_merge = std::cos(opt.max_angle_rad / 3);
+  auto side_by_side = [&](const Plane& a, const Plane& b) {
+    std::unordered_set<int64_t> cells;
+    auto key = [](int64_t i, int64_t j) { return (i << 32) ^ (j & 0xffffffffLL); };
+    for (int k : a.inliers) cells.insert(key(blocks[k].i, blocks[k].j));
+    size_t near_count = 0;
+    for (int k : b.inliers) {
+      bool hit = false;
+      for (int dj = -2; dj <= 2 && !hit; ++dj)
+        for (int di = -2; di <= 2 && !hit; ++di) hit = cells.count(key(int64_t(blocks[k].i) + di, int64_t(blocks[k].j) + dj)) > 0;
+      near_count += hit;
+    }
+    return near_count * 2 >= b.inliers.size();
+  };
   for (bool merged = true; merged;) {
     merged = false;
     for (size_t a = 0; a < result.planes.size() && !merged; ++a)
@@ -461,8 +490,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         Plane& pa = result.planes[a];
         Plane& pb = result.planes[b];
         if (std::fabs(pa.normal.dot(pb.normal)) < cos_merge) continue;
-        if (std::fabs(pa.normal.dot(pb.point - pa.point)) > eps / 2 || std::fabs(pb.normal.dot(pa.point - pb.point)) > eps / 2)
-          continue;
+        const double dab = std::fabs(pa.normal.dot(pb.point - pa.point)), dba = std::fabs(pb.normal.dot(pa.point - pb.point));
+        const bool coplanar = dab <= eps / 2 && dba <= eps / 2;
+        const bool layer = dab <= opt.merge_distance_m && dba <= opt.merge_distance_m && side_by_side(pa, pb);
+        if (!coplanar && !layer) continue;
         pa.inliers.insert(pa.inliers.end(), pb.inliers.begin(), pb.inliers.end());
         std::sort(pa.inliers.begin(), pa.inliers.end());
         if (pb.inliers.size() > pa.inliers.size() / 2 && !pb.vertical_blocks) pa.vertical_blocks = false;
@@ -470,6 +501,13 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         result.planes.erase(result.planes.begin() + long(b));
         merged = true;
       }
+  }
+  // A merged plane may have become a fan; its blocks go back to the leftovers.
+  for (size_t k = 0; k < result.planes.size();) {
+    if (!through_sensor(result.planes[k])) { ++k; continue; }
+    for (int b : result.planes[k].inliers) assigned[b] = 0;
+    ++result.fans_refused;
+    result.planes.erase(result.planes.begin() + long(k));
   }
   for (size_t k = 0; k < result.planes.size(); ++k) result.planes[k].id = int(k);
 
@@ -488,7 +526,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   }
   label_planes(result.planes, opt);
   for (int k = 0; k < n; ++k)
-    if (!assigned[k]) result.leftover.push_back(k);
+    if (assigned[k] != 1) result.leftover.push_back(k);
   result.ransac_ms = ms_since(t0);
   return result;
 }

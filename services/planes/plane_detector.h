@@ -4,6 +4,7 @@
 //   PlaneOptions opt;                       // filled from planes.toml by the process
 //   PlaneResult r = detect_planes(blocks, opt);
 #pragma once
+#include <cmath>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -37,6 +38,11 @@ struct PlaneOptions {
   int64_t max_candidates = 50000;  // safety cap on candidates per snapshot
   bool similar_normal_test = true;  // false: the original test against every remaining block
   bool split_components = false;    // keep only the largest connected piece of each plane
+  double merge_distance_m = 0.10;  // parallel planes this close whose blocks lie side by side merge
+  // Where the sensor was (world, m; NaN = unknown).  No surface passes through the sensor, but
+  // the hits of one scan line do (a fan): a plane within fan_distance of it is refused.
+  double sensor_x_m = NAN, sensor_y_m = NAN;
+  double fan_distance_m = 0.16;     // from the tilt axis: a scan plane passes 0.1 m from it (DESIGN §4)
   uint64_t seed = 1;
   // Labels: the sensor height (robot_laser_height), how close to z = 0 the floor must be, how far
   // from horizontal / vertical a plane may be to count as such, the smallest ceiling.
@@ -65,6 +71,7 @@ struct PlaneResult {
   std::vector<Eigen::Vector3d> normals;  // per block (unit; zero when it had too few neighbours)
   int64_t candidates = 0;              // candidates generated
   int64_t draws = 0;                   // random first blocks drawn (some give no candidate)
+  int64_t fans_refused = 0;            // accepted candidates refused as a scan line's fan
   double normals_ms = 0, ransac_ms = 0;  // informative only (never part of the output messages)
 };
 

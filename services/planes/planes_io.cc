@@ -106,6 +106,13 @@ PlaneOptions options_from_config(const Config& c) {
   o.similar_normal_test = c.get_bool("planes.similar_normal_test", true);
   o.split_components = c.get_bool("planes.split_components", false);
   o.seed = uint64_t(c.get_int("planes.seed", 1));
+  o.merge_distance_m = c.get_double("planes.merge_distance", 100.0) / 1000.0;
+  // The sensor's position: robot_pos_x/y (mm, DESIGN §7) when given, else unknown (no fan test).
+  if (c.has("planes.robot_pos_x") && c.has("planes.robot_pos_y")) {
+    o.sensor_x_m = c.get_double("planes.robot_pos_x", 0.0) / 1000.0;
+    o.sensor_y_m = c.get_double("planes.robot_pos_y", 0.0) / 1000.0;
+  }
+  o.fan_distance_m = c.get_double("planes.fan_distance", 160.0) / 1000.0;
   o.sensor_height_m = c.get_double("planes.robot_laser_height", 1000.0) / 1000.0;
   o.floor_max_abs_z_m = c.get_double("planes.floor_max_abs_z", 250.0) / 1000.0;
   o.label_angle_rad = c.get_double("planes.label_angle", 10.0) * kDeg;
