@@ -1,0 +1,53 @@
+"""Planes of real mls_map maps (issue 6 accuracy): the scenes' simulated sweeps (exact and with the
+sensor's noise) through `tiltmap-mls-map --replay` (the server's own code path), then
+`tiltmap-planes --offline` on its checkpoint, judged against the scene's faces."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from tiltmap import mls_io, paths
+from tiltmap import planes_io as pio
+from tiltmap.scene import Scene
+
+BIN = paths.binary("tiltmap-planes")
+TOML = paths.REPO / "services" / "planes" / "planes.toml"
+
+pytestmark = pytest.mark.skipif(not paths.binary("tiltmap-mls-map").exists(), reason="tiltmap-mls-map not built")
+
+
+def mls_checkpoint(tmp_path, scene, noise):
+    sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
+    import mls_eval  # the map stage's own sweep log writer and replay driver
+    _, clouds = mls_eval.sweep_clouds(scene, noise_scale=noise, seed=3)
+    log = tmp_path / "sweep.lcmlog"
+    mls_eval.write_sweeps_log(log, [clouds])
+    ck = tmp_path / "map.mlsck"
+    mls_eval.replay(log, ck, mls_eval.grid_settings(scene), holdout=0)
+    return ck
+
+
+@pytest.mark.parametrize("scene_name,noise", [("office", 0.0), ("corridor", 0.0), ("office", 1.0)])
+def test_planes_of_an_mls_map_snapshot(tmp_path, scene_name, noise):
+    scene = Scene.load(paths.SCENES / f"{scene_name}.json")
+    ck = mls_checkpoint(tmp_path, scene, noise)
+    body, _ = mls_io.read_checkpoint(ck)
+    blocks = pio.blocks_of_list(body)
+    out = tmp_path / "planes.json"
+    rx, ry, _ = scene.robot
+    r = subprocess.run([str(BIN), "--config", str(TOML), "--offline", str(ck), "--out", str(out),
+                        "--set", f"planes.robot_pos_x={rx * 1000}", "--set", f"planes.robot_pos_y={ry * 1000}",
+                        "--set", f"planes.robot_laser_height={scene.h0 * 1000}"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    planes = pio.read_planes_json(out)
+    j = pio.judge(scene, blocks, planes)
+    assert j["major"] >= 4, j
+    assert not j["missed"], f"true faces not found: {j['missed']}\n{r.stderr}"
+    assert not j["false"], f"planes matching no true face: {j['false']}\n{r.stderr}"
+    assert not j["mislabelled"], j["mislabelled"]
+    assert {"floor", "wall"} <= {f["truth"] for f in j["found"]}
+    if scene_name == "office":
+        assert any(f["face"] == "table_top" and f["label"] == "table" for f in j["found"])
