@@ -205,10 +205,9 @@ def test_ptu_fuzz_findings_recorded():
                         f"int(float(m.group())) with an infinite float")
 
 
-@pytest.mark.xfail(reason="FINDING: services/ptu_driver/protocol.py PtuReply.value does "
-                   "int(float('9'*400)) -> OverflowError, which PtuDriver.run does not catch "
-                   "(its thread dies); should raise PtuProtocolError", strict=False)
 def test_ptu_huge_number_reply_is_protocol_error():
+    """Regression of an issue-9 finding (PtuReply.value did int(float('9' * 400)): OverflowError,
+    which killed PtuDriver.run's thread); fixed in 63b83f5."""
     rep = protocol.parse_reply_line(b"* " + b"9" * 400 + b"\r\n")
     with pytest.raises(protocol.PtuProtocolError):
         rep.value
