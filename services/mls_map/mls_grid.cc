@@ -235,19 +235,22 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   constexpr double kT = 4294967296.0;  // 2^32
   constexpr int64_t kFar = INT64_C(1) << 60;
   const double oz_mm = oz * 1000.0 + 32768.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
-  auto t_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::llround(std::min(t, 1e6) * kT)) : kFar; };
-  auto z_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::llround((oz_mm + std::min(t, 1e6) * dz_mm) * 1024.0)) : 0; };
+  // (t >= 0 and the offset heights are positive: truncation after + 0.5 rounds)
+  auto t_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::min(t, 1e6) * kT + 0.5) : kFar; };
+  auto z_fx = [&](double t) {
+    return std::isfinite(t) ? static_cast<int64_t>((oz_mm + std::min(t, 1e6) * dz_mm) * 1024.0 + 0.5) : 0;
+  };
   int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
   const int64_t di_fx = t_fx(delta_i), dj_fx = t_fx(delta_j);
   int64_t zi_fx = z_fx(next_i), zj_fx = z_fx(next_j);
-  const int64_t dzi_fx = std::isfinite(delta_i) ? static_cast<int64_t>(std::llround(delta_i * dz_mm * 1024.0)) : 0;
-  const int64_t dzj_fx = std::isfinite(delta_j) ? static_cast<int64_t>(std::llround(delta_j * dz_mm * 1024.0)) : 0;
-  const int64_t pz_fx = static_cast<int64_t>(std::llround((pz * 1000.0 + 32768.0) * 1024.0));
+  const int64_t dzi_fx = std::isfinite(delta_i) ? static_cast<int64_t>(std::nearbyint(delta_i * dz_mm * 1024.0)) : 0;
+  const int64_t dzj_fx = std::isfinite(delta_j) ? static_cast<int64_t>(std::nearbyint(delta_j * dz_mm * 1024.0)) : 0;
+  const int64_t pz_fx = static_cast<int64_t>((pz * 1000.0 + 32768.0) * 1024.0 + 0.5);
   const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
   const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
   const RayLine line = RayLine::of(o, p);
   int64_t t_enter_fx = 0;
-  int64_t z_enter_fx = static_cast<int64_t>(std::llround(oz_mm * 1024.0));
+  int64_t z_enter_fx = static_cast<int64_t>(oz_mm * 1024.0 + 0.5);
   int64_t tile_i = INT64_MIN, tile_j = INT64_MIN;
   Cell* base = nullptr;
   for (int64_t k = 0;; ++k) {
@@ -308,7 +311,9 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
   const float hl = zl - pad, hh = zh + pad;
   int32_t prev = kNone;
   int32_t bi = c.head;
+  bool changed = false;
   auto unlink = [&](int32_t index) {
+    changed = true;
     int32_t next = blocks_[static_cast<size_t>(index)].next;
     if (prev == kNone) c.head = next; else blocks_[static_cast<size_t>(prev)].next = next;
     free_block(index);
@@ -346,6 +351,7 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
       bi = unlink(bi);
       continue;
     }
+    changed = true;
     if (hl <= b.bottom) {          // cut the bottom
       b.bottom = hh;
       ++stats_.blocks_cut;
@@ -391,7 +397,7 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
       bi = b.next;
     }
   }
-  refresh_band(c);
+  if (changed) refresh_band(c);
 }
 
 void MlsGrid::kalman(Block& b, float px, float py, float pz, float variance) {
