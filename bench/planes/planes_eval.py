@@ -18,6 +18,26 @@ from tiltmap.snapshot import decode_snapshot
 from tiltmap_lcm import mls_snapshot_t
 
 
+def office_map(work: Path, scene: Scene, noise: float) -> tuple[Path, dict, str]:
+    """The office after one sweep as tiltmap-mls-map builds it (its --replay), else binned."""
+    if paths.binary("tiltmap-mls-map").exists():
+        from tiltmap import mls_io
+        sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
+        import mls_eval
+        ck = work / f"office_noise{noise:g}.mlsck"
+        if not ck.exists():
+            _, clouds = mls_eval.sweep_clouds(scene, noise_scale=noise, seed=3)
+            log = work / f"office_noise{noise:g}.lcmlog"
+            mls_eval.write_sweeps_log(log, [clouds])
+            mls_eval.replay(log, ck, mls_eval.grid_settings(scene), holdout=0)
+        body, _ = mls_io.read_checkpoint(ck)
+        return ck, pio.blocks_of_list(body), f"tiltmap-mls-map, one sweep, noise x{noise:g}"
+    snap = work / f"office_binned{noise:g}.snap"
+    blocks = pio.blocks_from_sweep(scene, noise_scale=noise)
+    snap.write_bytes(pio.snapshot_msg(blocks).encode())
+    return snap, blocks, f"one sweep binned, noise x{noise:g}"
+
+
 def main() -> int:
     work = paths.BUILD / "bench_planes"
     work.mkdir(parents=True, exist_ok=True)
@@ -26,13 +46,18 @@ def main() -> int:
         snap_path = Path(sys.argv[1])
         blocks = pio.blocks_of_list(decode_snapshot(mls_snapshot_t.decode(snap_path.read_bytes())))
         source = snap_path.name
-    else:
-        snap_path = work / "office_sweep.snap"
-        blocks = pio.blocks_from_sweep(scene)
-        snap_path.write_bytes(pio.snapshot_msg(blocks).encode())
-        source = "one simulated sweep"
+        return report(scene, snap_path, blocks, source, "")
+    snap_path, blocks, source = office_map(work, scene, 0.0)
+    rc = report(scene, snap_path, blocks, source, "")
+    snap_path, blocks, source = office_map(work, scene, 1.0)
+    return rc or report(scene, snap_path, blocks, source, "_noisy")
+
+
+def report(scene: Scene, snap_path: Path, blocks: dict, source: str, suffix: str) -> int:
+    rx, ry, _ = scene.robot
     r = subprocess.run([str(paths.binary("tiltmap-planes-bench")), "--config",
                         str(paths.REPO / "services" / "planes" / "planes.toml"), "--input", str(snap_path),
+                        "--set", f"planes.robot_pos_x={rx * 1000}", "--set", f"planes.robot_pos_y={ry * 1000}",
                         "--repeat", "21"], capture_output=True, text=True, timeout=600)
     if r.returncode != 0:
         print(r.stderr, file=sys.stderr)
@@ -43,21 +68,22 @@ def main() -> int:
     print(f"# office snapshot ({source}): {res['nblocks']} blocks, {major} true faces with >= 50 blocks")
     ours = res["similar"]["ms"]
     ransac_ours = max(1e-3, ours - res["normals_ms"])
-    print(f"planes.ms_per_snapshot: {ours:.2f} ms")
-    print(f"planes.ms_per_snapshot_best: {res['similar']['ms_min']:.2f} ms")
-    print(f"planes.normals_ms: {res['normals_ms']:.2f} ms")
-    print(f"planes.ms_original_test: {res['original']['ms']:.2f} ms")
-    print(f"planes.candidates_similar: {res['similar']['candidates']} candidates")
-    print(f"planes.candidates_original: {res['original']['candidates']} candidates")
-    print(f"planes.cgal_ms: {res['cgal']['ms']:.2f} ms")
+    s = suffix
+    print(f"planes.ms_per_snapshot{s}: {ours:.2f} ms")
+    print(f"planes.ms_per_snapshot_best{s}: {res['similar']['ms_min']:.2f} ms")
+    print(f"planes.normals_ms{s}: {res['normals_ms']:.2f} ms")
+    print(f"planes.ms_original_test{s}: {res['original']['ms']:.2f} ms")
+    print(f"planes.candidates_similar{s}: {res['similar']['candidates']} candidates")
+    print(f"planes.candidates_original{s}: {res['original']['candidates']} candidates")
+    print(f"planes.cgal_ms{s}: {res['cgal']['ms']:.2f} ms")
     # Same input for both (block centres + our normals): RANSAC against RANSAC; and with the
     # normals' time added to both sides.
-    print(f"planes.speedup_vs_cgal: {res['cgal']['ms'] / ransac_ours:.1f} x")
-    print(f"planes.speedup_vs_cgal_with_normals: {(res['cgal']['ms'] + res['normals_ms']) / ours:.1f} x")
+    print(f"planes.speedup_vs_cgal{s}: {res['cgal']['ms'] / ransac_ours:.1f} x")
+    print(f"planes.speedup_vs_cgal_with_normals{s}: {(res['cgal']['ms'] + res['normals_ms']) / ours:.1f} x")
     for k in ("similar", "original", "cgal"):
         j = judged[k]
-        print(f"planes.{k}_true_found: {len(j['found'])} of {major}")
-        print(f"planes.{k}_false: {len(j['false'])} planes")
+        print(f"planes.{k}_true_found{s}: {len(j['found'])} of {major}")
+        print(f"planes.{k}_false{s}: {len(j['false'])} planes")
     return 0
 
 

@@ -85,7 +85,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   const int r = std::max(0, opt.radius_cells);
   const double reach = r * opt.cell_size_m;
   // Below this flatness the full neighbourhood is trusted; above it the block may sit on an edge.
-  constexpr double kFlatEnough = 0.01;
+  constexpr double kFlatEnough = 0.05;
   for (size_t k = 0; k < n; ++k) {
     const Block& b = blocks[k];
     Moments full;
