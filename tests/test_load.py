@@ -18,6 +18,7 @@ import metrics  # noqa: E402
 from tiltmap import loadgen, paths  # noqa: E402
 
 SECONDS = 2.5
+RATES = (1, 2, 5, 10, 20, 40, 80)     # x the device rate; 80 x = 545 600 points/s
 
 
 def _need(name):
@@ -44,7 +45,7 @@ def test_map_server_under_points_load(bus, tmp_path):
     time.sleep(1.5)
     results = {}
     try:
-        for x in (1, 2, 5, 10, 20, 40):
+        for x in RATES:
             r = loadgen.run_points(bus.url, x, SECONDS, mls.pid, counters_of=cnt)
             results[x] = r
             _record(r)
@@ -63,13 +64,14 @@ def test_map_server_under_points_load(bus, tmp_path):
         assert r.p99_ms < 2000, r
     # overload: whatever is not inserted is counted, and memory stays bounded (the queue holds
     # 200 scans of 682 points: ~6 MB)
-    r = results[40]
+    r = results[RATES[-1]]
+    metrics.record("load.mls_map.saturated", int(r.achieved < 0.9 * r.offered), "bool")
     inserted_share = r.achieved / r.offered
     if inserted_share < 0.9:
         assert r.dropped > 0, f"overloaded ({inserted_share:.2f} of the offered rate inserted) without a drop counted: {r}"
     peaks = [res.rss_peak_mb for res in results.values()]
     assert max(peaks) < 300, peaks
-    assert results[40].rss_peak_mb < results[1].rss_peak_mb + 150, peaks
+    assert results[RATES[-1]].rss_peak_mb < results[1].rss_peak_mb + 150, peaks
 
 
 def test_sync_under_scan_load(bus):

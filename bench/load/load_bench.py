@@ -23,7 +23,7 @@ def start(bus: Bus, work: Path):
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--seconds", type=float, default=4.0)
-    p.add_argument("--rates", type=float, nargs="+", default=[1, 2, 5, 10, 20, 40])
+    p.add_argument("--rates", type=float, nargs="+", default=[1, 2, 5, 10, 20, 40, 80])
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as d:
         bus = Bus(Path(d))
