@@ -111,8 +111,19 @@ class NavService {
     }
     svc_.heartbeat().set_detail(std::string("nav ") + tn::state_name(nav_.state()) +
                                 (nav_.last_error().empty() ? "" : ": " + nav_.last_error()));
-    if (nav_.state() == tn::NavState::kReached) svc_.heartbeat().count("goals_reached");
-    if (nav_.state() == tn::NavState::kFailed) svc_.heartbeat().count("goals_failed");
+    if (nav_.state() == tn::NavState::kReached) {
+      svc_.heartbeat().count("goals_reached");
+      for (int i = 0; i < 20; ++i) {  // the stop command takes effect: the last pose published is at rest
+        nav_.step();
+        publish_motion(now_utime);
+        const auto v = nav_.velocity();
+        if (std::hypot(v.vx, v.vy) < 0.01 && std::fabs(v.omega) < 0.01) break;
+      }
+    }
+    if (nav_.state() == tn::NavState::kFailed) {
+      svc_.heartbeat().count("goals_failed");
+      tiltmap::log_warn("navigation failed: " + nav_.last_error());
+    }
   }
 
  private:

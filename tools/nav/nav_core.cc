@@ -40,12 +40,14 @@ class GridNavigator::Robot : public mrpt::nav::CRobot2NavInterfaceForSimulator_H
     scan.maxRange = static_cast<float>(owner_.params_.scan_range_m);
     scan.rightToLeft = true;
     scan.sensorPose = mrpt::poses::CPose3D();
-    // getCell() is MRPT's free probability: obstacles are 0, unknown 0.5, free 1.
-    const float threshold = owner_.params_.unknown_is_obstacle ? 0.6f : 0.4f;
-    owner_.grid_.laserScanSimulator(scan, mrpt::poses::CPose2D(sim_.getCurrentGTPose()), threshold,
-                                    static_cast<size_t>(owner_.params_.scan_rays));
+    // MRPT's own threshold (0.6 of free probability): obstacles (0) stop a ray; unknown cells are
+    // already free in the sensor's copy of the grid unless unknown_is_obstacle.
+    owner_.sensor_grid_.laserScanSimulator(scan, mrpt::poses::CPose2D(sim_.getCurrentGTPose()), 0.6f,
+                                           static_cast<size_t>(owner_.params_.scan_rays));
     for (size_t i = 0; i < scan.getScanSize(); ++i) {
-      if (!scan.getScanRangeValidity(i)) continue;
+      // MRPT marks a ray that crossed an unknown cell before its hit as invalid; the hit is real
+      // all the same (unknown cells are passable here unless unknown_is_obstacle), so only the
+      // range says whether something was hit.
       const double a = -M_PI + 2 * M_PI * static_cast<double>(i) / static_cast<double>(scan.getScanSize() - 1);
       const double r = scan.getScanRange(i);
       if (r >= scan.maxRange * 0.999) continue;  // nothing within range along this ray
@@ -173,8 +175,32 @@ GridNavigator::GridNavigator(const NavParams& params) : params_(params) {
 
 GridNavigator::~GridNavigator() = default;
 
+std::vector<mrpt::math::TPoint2D> GridNavigator::sense() const {
+  mrpt::maps::CSimplePointsMap pts;
+  mrpt::system::TTimeStamp t;
+  robot_->senseObstacles(pts, t);
+  std::vector<mrpt::math::TPoint2D> out;
+  for (size_t i = 0; i < pts.size(); ++i) {
+    float x, y, z;
+    pts.getPoint(i, x, y, z);
+    out.emplace_back(x, y);
+  }
+  return out;
+}
+
 void GridNavigator::set_grid(const mrpt::maps::COccupancyGridMap2D& grid) {
   grid_ = grid;
+  // The virtual laser's copy: MRPT's ray simulator stops at unknown cells (and then reports no
+  // range), so unknown becomes free here unless unknown cells count as obstacles.
+  sensor_grid_ = grid;
+  if (!params_.unknown_is_obstacle) {
+    const auto free_l = mrpt::maps::COccupancyGridMap2D::p2l(1.0f);
+    for (unsigned y = 0; y < sensor_grid_.getSizeY(); ++y) {
+      auto* row = sensor_grid_.getRow(static_cast<int>(y));
+      for (unsigned x = 0; x < sensor_grid_.getSizeX(); ++x)
+        if (std::fabs(mrpt::maps::COccupancyGridMap2D::l2p(row[x]) - 0.5f) < 0.05f) row[x] = free_l;
+    }
+  }
   has_grid_ = true;
 }
 

@@ -60,12 +60,15 @@ class GridNavigator {
   // One reactive step plus dt of simulated motion.
   NavState step();
   NavState state() const { return state_; }
+  // The obstacle points the reactive navigator senses now (robot frame), for tests and tools.
+  std::vector<mrpt::math::TPoint2D> sense() const;
   const std::string& last_error() const { return error_; }
 
  private:
   class Robot;  // CRobot2NavInterfaceForSimulator_Holo + the virtual laser on the grid
   NavParams params_;
   mrpt::maps::COccupancyGridMap2D grid_;
+  mrpt::maps::COccupancyGridMap2D sensor_grid_;  // what the virtual laser ray-casts (unknown -> free)
   bool has_grid_ = false;
   mrpt::kinematics::CVehicleSimul_Holo sim_;
   std::unique_ptr<Robot> robot_;

@@ -25,7 +25,8 @@ int main(int argc, char** argv) {
   }
   tn::NavParams params;
   std::string cells_out;
-  bool have_goal = false;
+  bool have_goal = false, scan_at = false;
+  double sx = 0, sy = 0;
   mrpt::math::TPose2D start(0, 0, 0);
   mrpt::math::TPoint2D goal(0, 0);
   for (int i = 2; i < argc; ++i) {
@@ -42,6 +43,7 @@ int main(int argc, char** argv) {
     else if (a == "--robot-radius") { need(1); params.robot_radius_m = std::atof(argv[++i]); }
     else if (a == "--max-speed") { need(1); params.max_speed_m_s = std::atof(argv[++i]); }
     else if (a == "--unknown-is-obstacle") params.unknown_is_obstacle = true;
+    else if (a == "--scan") { need(2); scan_at = true; sx = std::atof(argv[++i]); sy = std::atof(argv[++i]); }
     else { std::fprintf(stderr, "unknown argument %s\n", a.c_str()); return 2; }
   }
   mrpt::maps::COccupancyGridMap2D grid;
@@ -61,6 +63,12 @@ int main(int argc, char** argv) {
         const auto v = static_cast<unsigned char>(std::lround(grid.getCell(static_cast<int>(x), static_cast<int>(y)) * 255));
         out.put(static_cast<char>(v));
       }
+  }
+  if (scan_at) {  // the virtual laser the reactive navigator senses with, at (sx, sy)
+    tn::GridNavigator nav(params);
+    nav.set_grid(grid);
+    nav.set_pose({sx, sy, 0});
+    for (const auto& p : nav.sense()) std::printf("obstacle %.3f %.3f\n", p.x, p.y);
   }
   if (!have_goal) return 0;
   try {
