@@ -224,6 +224,16 @@ void Synchronizer::place(const QueuedScan& q) {
   scan.ranges_mm = m.ranges_mm.data();
   scan.n = m.nranges;
   auto& hb = svc_.heartbeat();
+  // An axis seen moving with no move announced (sync started mid-move, or a PTU_MOTION lost):
+  // where it pointed is unknown, so the scan is not placed rather than placed wrong.
+  const bool pan_moving = last_state_.moving && last_state_.pan_steps != last_state_.pan_target_steps;
+  const bool tilt_moving = last_state_.moving && last_state_.tilt_steps != last_state_.tilt_target_steps;
+  if (have_state_ && ((pan_.empty() && pan_moving) || (tilt_.empty() && tilt_moving))) {
+    hb.count("scans_unplaced_moving");
+    log_once("scans_unplaced_moving", "scan " + std::to_string(m.seq) +
+             ": the PTU is moving and no PTU_MOTION is known for it; not placed");
+    return;
+  }
   const ConvertStatus st = converter_.convert(scan, pan_, tilt_, poses_, &buf_);
   if (st == ConvertStatus::kMoving) {
     hb.count("scans_moving_skipped");  // algorithm 1 only
