@@ -58,6 +58,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "no LASER_SCAN in %s\n", argv[1]);
     return 2;
   }
+  const std::vector<tiltmap_lcm::laser_scan_t> recorded = scans;
   // Every reading valid (no-return codes replaced by 4 m): the worst case, all 682 converted.
   for (auto& s : scans)
     for (auto& r : s.ranges_mm)
@@ -66,7 +67,8 @@ int main(int argc, char** argv) {
   ScanConverter conv(MountGeometry{}, ConverterOptions{});
   PointBuffer out;
   double checksum = 0;
-  auto run = [&](bool naive, double* us_per_scan, double* beams_per_s) {
+  auto run_on = [&](const std::vector<tiltmap_lcm::laser_scan_t>& scans, bool naive,
+                    double* us_per_scan, double* beams_per_s) {
     // CPU time of this thread: on a loaded machine the wall clock would count other processes.
     auto cpu_s = [] {
       timespec ts;
@@ -93,15 +95,18 @@ int main(int argc, char** argv) {
     *us_per_scan = elapsed * 1e6 / nscans;
     *beams_per_s = nbeams / elapsed;
   };
-  double fast_us, fast_bps, naive_us, naive_bps;
+  auto run = [&](bool naive, double* us, double* bps) { run_on(scans, naive, us, bps); };
+  double fast_us, fast_bps, naive_us, naive_bps, rec_us, rec_bps;
   run(false, &fast_us, &fast_bps);  // warm-up
   run(false, &fast_us, &fast_bps);
   if (std::getenv("SYNC_BENCH_FAST_ONLY")) { naive_us = naive_bps = 0; } else run(true, &naive_us, &naive_bps);
+  run_on(recorded, false, &rec_us, &rec_bps);
   std::printf("sync.us_per_scan: %.2f us\n", fast_us);
   std::printf("sync.beams_per_s: %.0f beams/s\n", fast_bps);
   std::printf("sync.naive_us_per_scan: %.2f us\n", naive_us);
   std::printf("sync.naive_beams_per_s: %.0f beams/s\n", naive_bps);
   std::printf("sync.speedup_vs_naive: %.1f x\n", naive_us / fast_us);
+  std::printf("sync.us_per_recorded_scan: %.2f us\n", rec_us);  // as recorded, no-returns dropped
   std::fprintf(stderr, "(%zu scans of %d readings from %s; checksum %.3f)\n", scans.size(),
                scans[0].nranges, argv[1], checksum);
   return 0;
