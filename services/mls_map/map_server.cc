@@ -33,6 +33,7 @@ Options options_from_config(const Config& c) {
   o.max_abs_z_m = c.get_double("max_abs_z", 30000.0) / 1000.0;
   if (!(o.max_abs_z_m > 0 && o.max_abs_z_m <= 32.0)) throw ConfigError("max_abs_z must be in (0, 32000] mm");
   o.max_range_m = c.get_double("max_range", 30000.0) / 1000.0;
+  o.max_tiles = c.get_int("max_tiles", 4096);
   o.carve_margin_sigmas = c.get_double("carve_margin_sigmas", 3.0);
   o.carve_margin_cells = c.get_double("carve_margin_cells", 0.5);
   o.vertical_carve_radius_cells = c.get_double("vertical_carve_radius_cells", 0.25);
@@ -81,7 +82,7 @@ MapServer::MapServer(Service& svc, const Config& c)
            std::to_string(options_.origin_x_m) + ", " + std::to_string(options_.origin_y_m) +
            "); checkpoints in " + checkpoints_->dir());
   for (const char* name : {"points_in", "points_inserted", "points_rejected_nonfinite", "points_rejected_variance",
-                           "points_rejected_bounds", "points_rejected_range", "points_rejected_origin",
+                           "points_rejected_bounds", "points_rejected_range", "points_rejected_origin", "points_rejected_memory",
                            "messages_rejected_decode", "messages_rejected_lying", "scans_in", "scans_dropped_overload",
                            "points_dropped_overload", "snapshots_published", "requests_refused", "checkpoints_written",
                            "checkpoints_refused", "loads", "blocks", "memory_bytes", "queue_scans"})
@@ -325,6 +326,7 @@ void MapServer::update_gauges() {
   set_counter(hb, "points_rejected_variance", s.rejected_variance);
   set_counter(hb, "points_rejected_bounds", s.rejected_bounds);
   set_counter(hb, "points_rejected_range", s.rejected_range);
+  set_counter(hb, "points_rejected_memory", s.rejected_memory);
   set_counter(hb, "blocks", static_cast<int64_t>(grid_.block_count()));
   set_counter(hb, "memory_bytes", static_cast<int64_t>(grid_.memory_bytes()));
   set_counter(hb, "queue_scans", static_cast<int64_t>(queue_.size()));

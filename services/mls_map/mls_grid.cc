@@ -15,6 +15,7 @@ const char* reject_name(Reject r) {
     case Reject::kVariance: return "variance";
     case Reject::kBounds: return "bounds";
     case Reject::kRange: return "range";
+    case Reject::kMemory: return "memory";
   }
   return "?";
 }
@@ -45,6 +46,7 @@ void MlsGrid::clear() {
   fresh.rejected_variance = stats_.rejected_variance;
   fresh.rejected_bounds = stats_.rejected_bounds;
   fresh.rejected_range = stats_.rejected_range;
+  fresh.rejected_memory = stats_.rejected_memory;
   stats_ = fresh;
 }
 
@@ -214,6 +216,24 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
       !in_bounds(ie, je)) {
     ++stats_.rejected_bounds;
     return Reject::kBounds;
+  }
+  // A hostile stream of far-flung points must not allocate without bound: a ray that could need
+  // more tiles than are left is refused (a bound on the tiles it can cross, cheap to compute).
+  {
+    const int64_t tiles = static_cast<int64_t>(cells_.size() / kTileCells);
+    const int64_t span = std::llabs((ie >> kTileBits) - (static_cast<int64_t>(std::floor(fox)) >> kTileBits)) +
+                         std::llabs((je >> kTileBits) - (static_cast<int64_t>(std::floor(foy)) >> kTileBits)) + 1;
+    if (tiles + span > opt_.max_tiles && !(tile_of(ie >> kTileBits, je >> kTileBits) != kNone && span == 1)) {
+      bool all_allocated = true;  // near the cap: allowed only if it stays in allocated tiles
+      traverse_cells(fox, foy, fpx, fpy, [&](int64_t a, int64_t b, double, double) {
+        all_allocated = tile_of(a >> kTileBits, b >> kTileBits) != kNone;
+        return all_allocated;
+      });
+      if (!all_allocated) {
+        ++stats_.rejected_memory;
+        return Reject::kMemory;
+      }
+    }
   }
   const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
   const double t_stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;

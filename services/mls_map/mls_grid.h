@@ -63,6 +63,7 @@ struct Options {
   int32_t growth_cells = 2000;    // the map may grow this far beyond the initial extent (each side)
   double max_abs_z_m = 30.0;      // points and origins beyond |z| are rejected
   double max_range_m = 30.0;      // rays longer than this are rejected
+  int64_t max_tiles = 4096;       // 48 MiB of cells (10 000 m² at 50 mm); beyond, new area is refused
   double min_sigma_z_m = 0.002;     // floor of a hit's height uncertainty (beam width, angle)
   double carve_margin_sigmas = 3.0;   // the carve stops max(m·cell, k·σ) short of the hit
   double carve_margin_cells = 0.5;
@@ -78,12 +79,13 @@ struct Options {
   double boundary_epsilon_m = 1e-4;
 };
 
-enum class Reject { kNone = 0, kNonFinite, kVariance, kBounds, kRange };
+enum class Reject { kNone = 0, kNonFinite, kVariance, kBounds, kRange, kMemory };
 const char* reject_name(Reject r);
 
 struct Stats {
   int64_t points_in = 0, points_inserted = 0;
   int64_t rejected_nonfinite = 0, rejected_variance = 0, rejected_bounds = 0, rejected_range = 0;
+  int64_t rejected_memory = 0;
   int64_t cells_traversed = 0;
   int64_t blocks_created = 0, blocks_deleted = 0, blocks_cut = 0, blocks_split = 0;
   int64_t blocks_merged = 0, became_vertical = 0;

@@ -274,3 +274,15 @@ TEST(MlsGridStorage, SteadyStateReusesFreedBlocks) {
   }
   EXPECT_EQ(g.memory_bytes(), bytes);
 }
+
+TEST(MlsGridStorage, TileCapRefusesNewAreaButKeepsMapping) {
+  Options o = small_grid();
+  o.max_tiles = 3;
+  MlsGrid g(o);
+  beam(g, 1.0f, 1.0f, 1.0f, 1.2f, 1.1f, 0.0f);  // one tile
+  const float far_o[3] = {1.0f, 1.0f, 1.0f}, far_p[3] = {9.0f, 9.0f, 0.0f};
+  EXPECT_EQ(g.insert(far_o, far_p, kVar), Reject::kMemory);  // would need many new tiles
+  EXPECT_EQ(g.stats().rejected_memory, 1);
+  beam(g, 1.0f, 1.0f, 1.0f, 1.3f, 1.2f, 0.0f);  // inside the allocated tile: still mapped
+  EXPECT_LE(g.memory_bytes(), sizeof(MlsGrid) + 3 * kTileCells * sizeof(Cell) + 4096 * sizeof(Block) + 4096);
+}

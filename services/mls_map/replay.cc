@@ -102,7 +102,7 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
     for (const Beam& b : s.beams) grid.insert(b.origin, b.point, b.variance);
   const double seconds = thread_cpu_s() - t0;
   const int64_t rejected = grid.stats().rejected_nonfinite + grid.stats().rejected_variance +
-                           grid.stats().rejected_bounds + grid.stats().rejected_range;
+                           grid.stats().rejected_bounds + grid.stats().rejected_range + grid.stats().rejected_memory;
 
   std::printf("mls.replay_scans: %zu scans\n", scans.size());
   std::printf("mls.replay_points: %lld points\n", static_cast<long long>(npoints));
