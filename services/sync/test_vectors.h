@@ -16,9 +16,9 @@ inline std::string vectors_dir() {
   return "../shared/vectors";  // tests run in the repository root
 }
 
-inline std::vector<Case> load_cases(const std::string& file) {
+inline std::vector<Case> load_cases_from(const std::string& path) {
   std::vector<Case> cases;
-  std::ifstream in(vectors_dir() + "/" + file);
+  std::ifstream in(path);
   std::string line;
   const std::regex kv("\"([a-z_0-9]+)\"\\s*:\\s*(\\[[^\\]]*\\]|[-+0-9.eE]+)");
   const std::regex num("[-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?");
@@ -35,6 +35,10 @@ inline std::vector<Case> load_cases(const std::string& file) {
     if (!c.empty()) cases.push_back(c);
   }
   return cases;
+}
+
+inline std::vector<Case> load_cases(const std::string& file) {
+  return load_cases_from(vectors_dir() + "/" + file);
 }
 
 }  // namespace tiltmap::sync::testing

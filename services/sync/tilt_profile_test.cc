@@ -154,3 +154,25 @@ TEST(TiltProfile, QuadraticOverWindowsMatchesPosition) {
 
 }  // namespace
 }  // namespace tiltmap::sync
+
+namespace tiltmap::sync {
+namespace {
+
+// The same mid-move model in both languages: sync's C++ against the PTU driver's Python (the code
+// devsim moves the emulated unit by), on random moves changed in their middle.
+TEST(TiltProfile, MatchesThePtuDriversSharedModel) {
+  std::ifstream probe("tests/data/sync_profile_midmove.json");
+  ASSERT_TRUE(probe.good()) << "run from the repository root";
+  auto cases = testing::load_cases_from("tests/data/sync_profile_midmove.json");
+  ASSERT_GE(cases.size(), 290u);
+  for (auto& c : cases) {
+    TiltProfile p({c["from"][0], c["to"][0], c["v"][0], c["vb"][0], c["a"][0], c["u0"][0]});
+    EXPECT_NEAR(p.duration(), c["duration"][0], 1e-9);
+    EXPECT_NEAR(p.position(c["tau"][0]), c["pos"][0], 1e-9)
+        << "from " << c["from"][0] << " to " << c["to"][0] << " v " << c["v"][0] << " vb " << c["vb"][0]
+        << " a " << c["a"][0] << " u0 " << c["u0"][0] << " tau " << c["tau"][0];
+  }
+}
+
+}  // namespace
+}  // namespace tiltmap::sync
