@@ -26,13 +26,15 @@ tp::ProjectionParams params_from(const tiltmap::Config& c) {
   p.robot_size_m = c.get_double("robot_size", 500.0) / 1000.0;
   p.step_height_m = c.get_double("step_height", 100.0) / 1000.0;
   p.floor_z_m = c.get_double("floor_z", 0.0) / 1000.0;
-  p.scan_gap_cells = static_cast<int>(c.get_int("projection2d.scan_gap", 4));
+  p.scan_gap_cells = static_cast<int>(c.get_int("projection2d.scan_gap", 8));
+  p.obstacle_gap_cells = static_cast<int>(c.get_int("projection2d.obstacle_gap", 4));
   std::string rule = c.get_string("projection2d.traversable", "ignore");
   if (rule == "ignore") p.traversable = tp::TraversableRule::kIgnore;
   else if (rule == "require") p.traversable = tp::TraversableRule::kRequire;
   else if (rule == "auto") p.traversable = tp::TraversableRule::kAuto;
   else throw tiltmap::ConfigError("projection2d.traversable must be ignore, require or auto");
-  if (p.scan_gap_cells < 0 || p.scan_gap_cells > 100) throw tiltmap::ConfigError("projection2d.scan_gap: 0..100 cells");
+  if (p.scan_gap_cells < 0 || p.scan_gap_cells > 100 || p.obstacle_gap_cells < 0 || p.obstacle_gap_cells > 100)
+    throw tiltmap::ConfigError("projection2d.scan_gap, obstacle_gap: 0..100 cells");
   if (!(p.step_height_m >= 0 && p.robot_size_m > p.step_height_m))
     throw tiltmap::ConfigError("projection2d: robot_size must exceed step_height >= 0");
   return p;

@@ -22,11 +22,11 @@ constexpr CellClass kGrazingMark = static_cast<CellClass>(5);       // no suppor
 // cells apart on the floor and on a table top.  A grazing cell (beams down to the floor band, no
 // hit) is free only between floor-level supports at most scan_gap cells away on both sides along
 // a row or a column (else it is unknown: the shadow behind a drop edge looks the same); a free cell
-// between obstacles at most scan_gap cells away on both sides is an obstacle (a table top seen as
-// lines; a robot cannot pass such a gap anyway).
+// between obstacles at most obstacle_gap cells away on both sides is an obstacle (a table top seen
+// as lines; a robot cannot pass a gap of 2 * obstacle_gap - 1 cells anyway).
 void close_scan_gaps(NavGrid& g, const ProjectionParams& p, float support_max, float deep, int x_lo, int x_hi,
                      int y_lo, int y_hi) {
-  const int W = g.width, G = std::max(0, p.scan_gap_cells);
+  const int W = g.width, G = std::max(0, p.scan_gap_cells), GO = std::max(0, p.obstacle_gap_cells);
   const int nx = x_hi - x_lo + 1, ny = y_hi - y_lo + 1;
   const size_t n = static_cast<size_t>(nx) * ny;
   int8_t* cls = g.classes.data();
@@ -74,9 +74,9 @@ void close_scan_gaps(NavGrid& g, const ProjectionParams& p, float support_max, f
         const bool along = below_f[row0 + i] <= G && next_f[i] - y <= G;
         c = (across || along) ? kFree : kUnknown;
       }
-      if (c == kFree && G > 0) {
-        const bool across = left_o[i] <= G && right_o[i] <= G;
-        const bool along = below_o[row0 + i] <= G && next_o[i] - y <= G;
+      if (c == kFree && GO > 0) {
+        const bool across = left_o[i] <= GO && right_o[i] <= GO;
+        const bool along = below_o[row0 + i] <= GO && next_o[i] - y <= GO;
         if (across || along) c = kObstacle;
       }
       out[i] = c;

@@ -18,9 +18,9 @@
 //     there is no support but the beams came down to the floor band (observed_z_min <= z0 +
 //     step_height) without a hit: a grazing floor between two scan lines (see 6).
 //  5. UNKNOWN otherwise: never observed, or observed only above the band's bottom.
-//  6. Gaps between scan lines (at most scan_gap cells): a grazing cell is free only between floor
-//     supports on both sides, and a free cell between obstacles on both sides is an obstacle (a
-//     table top seen as lines).
+//  6. Gaps between scan lines: a grazing cell is free only between floor supports on both sides
+//     (within scan_gap cells), and a free cell between obstacles on both sides (within obstacle_gap
+//     cells) is an obstacle (a table top seen as lines).
 #pragma once
 #include <array>
 #include <cstdint>
@@ -46,7 +46,8 @@ struct ProjectionParams {
   double step_height_m = 0.10;  // highest step the robot climbs; the band starts here (step_height)
   double floor_z_m = 0.0;       // nominal floor height of the world frame (floor_z)
   TraversableRule traversable = TraversableRule::kIgnore;
-  int scan_gap_cells = 4;       // widest gap between a sweep's scan lines that is bridged (scan_gap)
+  int scan_gap_cells = 8;       // floor lines up to this many cells away on both sides bridge a grazing cell (scan_gap)
+  int obstacle_gap_cells = 4;   // obstacles up to this many cells away on both sides close a free cell (obstacle_gap)
 };
 
 struct NavGrid {
