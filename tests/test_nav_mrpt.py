@@ -74,11 +74,6 @@ def drive(listener, goal_xy, timeout=60.0):
     return list(listener.messages["NAV_SIM_POSE"])
 
 
-def truth_class_at(truth, x, y):
-    ix, iy = int(math.floor((x - GEOM.x_min) / GEOM.resolution)), int(math.floor((y - GEOM.y_min) / GEOM.resolution))
-    return truth[iy, ix]
-
-
 def test_planner_and_reactive_navigator_on_the_grid(bus, office, tmp_path):
     scene, obs, body = office
     listener, nav, grid_msg = start(bus, body)
@@ -89,7 +84,6 @@ def test_planner_and_reactive_navigator_on_the_grid(bus, office, tmp_path):
     assert any(in_box(scene, "table_top", x, y) for x, y in zip(low.x, low.y))
     assert low.length_m < 3.1  # nearly the straight 3 m
     poses = drive(listener, EAST_OF_TABLE)
-    truth = tg.truth_classes(scene, GEOM, obs, 0.5, 0.10)
     phys, _ = tg.physical_classes(scene, GEOM, 0.5, 0.10)
     assert len(poses) > 20
     bad = [(p.x, p.y) for p in poses if phys[int((p.y - GEOM.y_min) / 0.05), int((p.x - GEOM.x_min) / 0.05)]

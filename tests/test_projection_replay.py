@@ -37,3 +37,39 @@ def test_replay_twice_gives_identical_grids(bus):
     # The tall robot's grid has more obstacles (the table) from the same map.
     assert grids[1].counts[nav_io.OBSTACLE] > grids[0].counts[nav_io.OBSTACLE] + 100
     assert grids[2].counts[nav_io.NEGATIVE] > 500  # the corridor's stair well
+
+
+def test_grid_save_from_the_bus_and_from_a_log(bus, tmp_path):
+    """./tiltmap grid save writes the DESIGN §8 files from the next NAV_GRID on the bus, and the same
+    files from a log."""
+    import lcm
+    import numpy as np
+    listener = bus.listen({"NAV_GRID": nav_grid_t, "HEARTBEAT": heartbeat_t})
+    bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
+               paths.REPO / "services/projection2d/projection2d.toml"], "projection2d")
+    listener.wait_for("HEARTBEAT", lambda m: m.name == "projection2d", timeout=10)
+    saver = bus.spawn([paths.REPO / "tiltmap", "grid", "save", tmp_path / "bus", "--timeout", "30"], "grid-save")
+    import time
+    time.sleep(1.5)  # the saver is listening
+    subprocess.run([str(PLAYER), "-s", "4", "-l", bus.url, str(LOG)], check=True, timeout=60)
+    assert saver.wait(30) == 0, bus.log_of(saver)
+    first = listener.wait_for("NAV_GRID", timeout=10)
+    log = lcm.EventLog(str(tmp_path / "grids.lcmlog"), "w", overwrite=True)
+    log.write_event(1, "NAV_GRID", first.encode())
+    log.close()
+    r = subprocess.run([str(paths.REPO / "tiltmap"), "grid", "save", str(tmp_path / "log"), "--from",
+                        str(tmp_path / "grids.lcmlog")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    for d in ("bus", "log"):
+        for name in ("nav_grid.gridmap", "nav_grid.png", "nav_grid.pgm", "nav_grid.yaml", "nav_classes.pgm"):
+            assert (tmp_path / d / name).stat().st_size > 0, (d, name)
+        assert (tmp_path / d / "nav_grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "bus" / "nav_grid.gridmap").read_bytes() == (tmp_path / "log" / "nav_grid.gridmap").read_bytes()
+    back = nav_io.read_nav_files(tmp_path / "log")
+    grid = nav_io.decode_nav_grid(first)
+    assert np.array_equal(back["classes"], grid.classes)
+    pgm = back["occupancy_pgm"]
+    assert set(np.unique(pgm)) <= {0, 205, 254}
+    assert np.array_equal(pgm == 254, grid.classes == nav_io.FREE)
+    yaml = (tmp_path / "log" / "nav_grid.yaml").read_text()
+    assert "image: nav_grid.pgm" in yaml and "resolution: 0.050000" in yaml

@@ -93,7 +93,7 @@ def observe(scans: list[dict], geom: GridGeometry, sample_m: float | None = None
         steps = int(math.ceil(length.max() / sample_m)) + 1
         f = np.linspace(0.0, 1.0, steps)
         for chunk in range(0, len(p), 256):
-            pp, oo, dd = p[chunk:chunk + 256], o[chunk:chunk + 256], d[chunk:chunk + 256]
+            oo, dd = o[chunk:chunk + 256], d[chunk:chunk + 256]
             q = oo[:, None, :] + dd[:, None, :] * f[None, :, None]
             ix, iy, ok = geom.index(q[..., 0], q[..., 1])
             k = (iy * geom.width + ix)[ok]
