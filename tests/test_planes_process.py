@@ -64,21 +64,25 @@ def test_flood_processes_the_newest_and_counts_skipped(bus, office_blocks):
     start(bus)
     wait_heartbeat(listener, lambda c: True)
     n = 40
-    encoded = [pio.snapshot_msg(office_blocks, seq=k + 1, utime=(k + 1) * 1000).encode() for k in range(n)]
-    for data in encoded:
+    encoded = [pio.snapshot_msg(office_blocks, seq=k + 1, utime=(k + 1) * 1000).encode() for k in range(n + 1)]
+    for data in encoded[:n]:
         bus.publish("MLS_SNAPSHOT", data)
-    last = listener.wait_for("PLANES", lambda m: m.snapshot_seq == n, timeout=20)
-    hb = wait_heartbeat(listener, lambda c: c.get("snapshots_processed", 0) + c.get("snapshots_skipped", 0) >= n,
+    time.sleep(1.0)  # the flood is over; the next one finds the worker idle
+    bus.publish("MLS_SNAPSHOT", encoded[n])
+    last = listener.wait_for("PLANES", lambda m: m.snapshot_seq == n + 1, timeout=20)
+    hb = wait_heartbeat(listener, lambda c: c.get("snapshots_processed", 0) == len(listener.messages["PLANES"]) and
+                        c.get("snapshots_processed", 0) + c.get("snapshots_skipped", 0) == c.get("snapshots_in", -1),
                         timeout=10)
     c = counters(hb)
     got = listener.messages["PLANES"]
-    assert len(got) < n, "nothing was skipped: the flood was too slow to test anything"
-    assert c["snapshots_in"] == n
-    assert c["snapshots_processed"] + c["snapshots_skipped"] == n
-    assert c["snapshots_processed"] == len(got)
-    assert last.skipped_snapshots == c["snapshots_skipped"] > 0
+    # UDP may lose a fragment of a 100 kB message under a flood; everything that arrived is counted
+    assert c["snapshots_in"] >= n - 3
+    assert len(got) < c["snapshots_in"], "nothing was skipped: the flood was too slow to test anything"
+    assert c["snapshots_skipped"] > 0 and last.skipped_snapshots == c["snapshots_skipped"]
     seqs = [m.snapshot_seq for m in got]
-    assert seqs == sorted(seqs)  # always forward, never an old one after a newer one
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # forward only, never an old one again
+    # while flooded it jumped to the newest waiting snapshot, not the next one in line
+    assert any(b - a > 1 for a, b in zip(seqs, seqs[1:]))
 
 
 def test_hostile_snapshots_are_counted_and_it_keeps_serving(bus, office_blocks):
@@ -165,3 +169,47 @@ def make_replay_log(path: Path = REPLAY_LOG) -> None:
 if __name__ == "__main__":
     make_replay_log()
     print(REPLAY_LOG, REPLAY_LOG.stat().st_size, "bytes")
+
+
+@pytest.mark.skipif(not paths.binary("tiltmap-mls-map").exists(), reason="tiltmap-mls-map not built")
+def test_robot_pose_enables_the_fan_test(bus, tmp_path):
+    """The noisy corridor map holds scan-line fans on the stairs (planes through the sensor): with
+    ROBOT_POSE heard they are refused; a bad pose is counted."""
+    import sys
+    from tiltmap import mls_io
+    from tiltmap_lcm import pose2d_t
+    sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
+    import mls_eval
+    scene = Scene.load(paths.SCENES / "corridor.json")
+    _, clouds = mls_eval.sweep_clouds(scene, noise_scale=1.0, seed=3)
+    log = tmp_path / "sweep.lcmlog"
+    mls_eval.write_sweeps_log(log, [clouds])
+    ck = tmp_path / "map.mlsck"
+    mls_eval.replay(log, ck, mls_eval.grid_settings(scene), holdout=0)
+    snap = mls_io.snapshot_of_checkpoint(ck)
+    sensor = (scene.robot[0], scene.robot[1], scene.h0)
+
+    def fans(msg):
+        return [p for p in msg.planes
+                if abs(sum(n * (s - q) for n, s, q in zip(p.normal, sensor, p.point))) < 0.16]
+
+    listener = bus.listen({"PLANES": plane_list_t, "HEARTBEAT": heartbeat_t})
+    start(bus)
+    wait_heartbeat(listener, lambda c: True)
+    snap.seq = 1
+    bus.publish("MLS_SNAPSHOT", snap)
+    without = listener.wait_for("PLANES", lambda m: m.snapshot_seq == 1, timeout=20)
+    assert fans(without), "expected the stairs' fans without a pose (else this test proves nothing)"
+    bus.publish("ROBOT_POSE", b"not a pose")
+    pose = pose2d_t()
+    pose.utime, pose.x, pose.y, pose.theta = 1, scene.robot[0], scene.robot[1], 0.0
+    pose.vx = pose.vy = pose.omega = 0.0
+    bus.publish("ROBOT_POSE", pose)
+    time.sleep(0.3)
+    snap.seq = 2
+    bus.publish("MLS_SNAPSHOT", snap)
+    with_pose = listener.wait_for("PLANES", lambda m: m.snapshot_seq == 2, timeout=20)
+    assert not fans(with_pose), [(list(p.normal), list(p.point), p.ninliers) for p in fans(with_pose)]
+    labels = [pio.LABELS[p.label] for p in with_pose.planes]
+    assert labels.count("floor") >= 1 and labels.count("wall") >= 2
+    wait_heartbeat(listener, lambda c: c.get("rejected_pose", 0) == 1)

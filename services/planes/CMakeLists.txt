@@ -1,6 +1,10 @@
 # planes: plane extraction on MLS snapshots (DESIGN §6).  The library knows nothing of LCM; the
 # process tiltmap-planes is the thin layer around it.
 find_package(Threads REQUIRED)
+# LCM's generated C++ decodes doubles through int64_t pointers (lcm_coretypes.h); with strict
+# aliasing GCC -O2 can drop those stores (a pose2d_t decoded into a value-initialised message reads
+# back zeros).  Until the project sets this for everyone, the planes targets do.
+add_compile_options(-fno-strict-aliasing)
 
 add_library(tiltmap_planes STATIC block_normals.cc plane_detector.cc)
 target_include_directories(tiltmap_planes PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

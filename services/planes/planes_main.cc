@@ -5,6 +5,7 @@
 //   tiltmap-planes --config services/planes/planes.toml
 //   tiltmap-planes --config services/planes/planes.toml --offline FILE --out planes.json
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <cstdio>
 #include <fstream>
@@ -15,6 +16,7 @@
 
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 #include <tiltmap_lcm/plane_list_t.hpp>
+#include <tiltmap_lcm/pose2d_t.hpp>
 
 #include "planes_io.h"
 #include "tiltmap/service.h"
@@ -44,6 +46,13 @@ class PlaneWorker {
     }
     wake_.notify_all();
     thread_.join();
+  }
+
+  // Main thread: where the robot is (ROBOT_POSE), for the fan test, unless the config fixed it.
+  void set_sensor_xy(double x, double y) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    options_.sensor_x_m = x;
+    options_.sensor_y_m = y;
   }
 
   // Main thread: a new snapshot; one still waiting is replaced (and counted as skipped).
@@ -83,6 +92,7 @@ class PlaneWorker {
         if (stop_) return;
         snap = std::move(*pending_);
         pending_.reset();
+        options_now_ = options_;
         working_ = true;
         skipped_now = skipped_total_;
       }
@@ -113,7 +123,7 @@ class PlaneWorker {
     if (o.bad_blocks > 0)
       o.rejects.emplace_back("rejected_blocks_nan", "snapshot seq " + std::to_string(snap.seq) + ": " +
                                                         std::to_string(o.bad_blocks) + " blocks with NaN/absurd values ignored");
-    tp::PlaneOptions opt = options_;
+    tp::PlaneOptions opt = options_now_;
     opt.cell_size_m = body.cell_size_m;  // the map's own grid
     tp::PlaneResult r = tp::detect_planes(blocks, opt);
     tiltmap_lcm::plane_list_t m = tp::to_plane_list(r, body.nblocks);
@@ -126,7 +136,7 @@ class PlaneWorker {
     return o;
   }
 
-  tp::PlaneOptions options_;
+  tp::PlaneOptions options_, options_now_;
   bool report_timing_;
   std::mutex mutex_;
   std::condition_variable wake_;
@@ -148,6 +158,15 @@ class SnapshotHandler {
       return;
     }
     worker_.submit(std::move(s));
+  }
+  void on_pose(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+    tiltmap_lcm::pose2d_t p{};
+    if (p.decode(rbuf->data, 0, rbuf->data_size) < 0 || !std::isfinite(p.x) || !std::isfinite(p.y)) {
+      svc_.reject("rejected_pose", "ROBOT_POSE does not decode or is not finite");
+      return;
+    }
+    worker_.set_sensor_xy(p.x, p.y);
+    tiltmap::log_once("pose_in", "sensor position from ROBOT_POSE: " + std::to_string(p.x) + ", " + std::to_string(p.y));
   }
 
  private:
@@ -213,6 +232,9 @@ int main(int argc, char** argv) {
     SnapshotHandler handler(worker, svc);
     svc.lcm().subscribe(config.get_string("planes.snapshot_channel", "MLS_SNAPSHOT"), &SnapshotHandler::on_snapshot,
                         &handler);
+    // Without robot_pos_x/y in the config, the sensor is where ROBOT_POSE says (the fan test).
+    if (!config.has("planes.robot_pos_x"))
+      svc.lcm().subscribe(config.get_string("planes.pose_channel", "ROBOT_POSE"), &SnapshotHandler::on_pose, &handler);
     for (const char* c : {"snapshots_in", "snapshots_processed", "snapshots_skipped", "rejected_snapshot",
                           "rejected_blocks_nan", "planes_out"})
       svc.heartbeat().count(c, 0);
