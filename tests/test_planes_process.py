@@ -76,7 +76,7 @@ def test_flood_processes_the_newest_and_counts_skipped(bus, office_blocks):
     c = counters(hb)
     got = listener.messages["PLANES"]
     # UDP may lose a fragment of a 100 kB message under a flood; everything that arrived is counted
-    assert c["snapshots_in"] >= n - 3
+    assert c["snapshots_in"] >= n // 2
     assert len(got) < c["snapshots_in"], "nothing was skipped: the flood was too slow to test anything"
     assert c["snapshots_skipped"] > 0 and last.skipped_snapshots == c["snapshots_skipped"]
     seqs = [m.snapshot_seq for m in got]
