@@ -86,6 +86,10 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   const double reach = r * opt.cell_size_m;
   // Below this flatness the full neighbourhood is trusted; above it the block may sit on an edge.
   constexpr double kFlatEnough = 0.05;
+  struct Near {
+    int block, di, dj;
+  };
+  std::vector<Near> near;
   for (size_t k = 0; k < n; ++k) {
     const Block& b = blocks[k];
     Moments full;
@@ -95,8 +99,11 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
       const Block& o = blocks[other];
       return o.vertical == b.vertical && near_in_height(b, o, reach);
     };
-    index.for_each_near(b.i, b.j, r, [&](int other, int, int) {
-      if (neighbour(other)) full.add(own[other]);
+    near.clear();
+    index.for_each_near(b.i, b.j, r, [&](int other, int di, int dj) {
+      if (!neighbour(other)) return;
+      full.add(own[other]);
+      near.push_back({other, di, dj});
     });
     Eigen::Vector3d best;
     double best_flat = 1e9;
@@ -107,13 +114,12 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
       // Maybe an edge: the +i, -i, +j and -j halves of the neighbourhood, each with the block.
       Moments half[4];
       for (auto& h : half) h.add(own[k]);
-      index.for_each_near(b.i, b.j, r, [&](int other, int di, int dj) {
-        if (!neighbour(other)) return;
-        if (di > 0) half[0].add(own[other]);
-        if (di < 0) half[1].add(own[other]);
-        if (dj > 0) half[2].add(own[other]);
-        if (dj < 0) half[3].add(own[other]);
-      });
+      for (const Near& q : near) {
+        if (q.di > 0) half[0].add(own[q.block]);
+        if (q.di < 0) half[1].add(own[q.block]);
+        if (q.dj > 0) half[2].add(own[q.block]);
+        if (q.dj < 0) half[3].add(own[q.block]);
+      }
       // A half must hold a fair share of the blocks to speak for the block.
       for (auto& h : half) {
         if (h.blocks < std::max(4.0, 0.3 * full.blocks)) continue;
