@@ -10,11 +10,15 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# lcm-gen's C++ decoders reinterpret the bytes of doubles through integer pointers; at -O2 GCC's
+# strict aliasing can silently break them (a decoded pose2d_t read back as zeros).
+add_compile_options(-fno-strict-aliasing)
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 option(TILTMAP_SANITIZE "Build with AddressSanitizer and UBSan (for the fuzz drivers)" OFF)
 if(TILTMAP_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  # vptr is off: UBSan's vptr check flags lcm-cpp-impl.hpp's callback cast, a false positive.
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize=vptr -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=address,undefined)
 endif()
 

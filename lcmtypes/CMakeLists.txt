@@ -6,11 +6,15 @@ foreach(f ${LCM_TYPE_FILES})
   get_filename_component(type ${f} NAME_WE)
   list(APPEND GEN_HEADERS ${GEN_DIR}/tiltmap_lcm/${type}.hpp)
 endforeach()
+# The generated decoders trust the counts in a message (they resize before checking the bytes
+# are there): decode-bounds.sed makes them refuse a count that the message cannot hold, so a
+# hostile 60-byte message cannot make a service allocate gigabytes or throw out of decode().
 add_custom_command(
   OUTPUT ${GEN_HEADERS}
   COMMAND $<TARGET_FILE:lcm-gen> -x --cpp-hpath ${GEN_DIR} ${LCM_TYPE_FILES}
-  DEPENDS ${LCM_TYPE_FILES}
-  COMMENT "lcm-gen: C++ types")
+  COMMAND sed -E -i -f ${CMAKE_CURRENT_SOURCE_DIR}/decode-bounds.sed ${GEN_HEADERS}
+  DEPENDS ${LCM_TYPE_FILES} ${CMAKE_CURRENT_SOURCE_DIR}/decode-bounds.sed
+  COMMENT "lcm-gen: C++ types (with bounded decoders)")
 add_custom_target(tiltmap_lcm_gen DEPENDS ${GEN_HEADERS})
 add_library(tiltmap_lcm INTERFACE)
 add_dependencies(tiltmap_lcm tiltmap_lcm_gen)

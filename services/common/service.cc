@@ -33,7 +33,14 @@ bool Service::stop_requested() { return g_stop; }
 int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
   heartbeat_->maybe_publish(wall_utime(), true);
   while (!g_stop) {
-    int r = lcm_->handleTimeout(tick_ms);
+    int r;
+    try {
+      r = lcm_->handleTimeout(tick_ms);
+    } catch (const std::exception& e) {
+      // A handler that let an exception out (a message that decodes but lies): count it, keep serving.
+      reject("handler_exceptions", std::string("a message handler failed: ") + e.what());
+      continue;
+    }
     if (r < 0) {
       if (g_stop || errno == EINTR) continue;  // a signal interrupted the wait
       log_error("LCM receive failed; stopping");

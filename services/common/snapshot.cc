@@ -41,16 +41,29 @@ tiltmap_lcm::mls_block_list_t decode_snapshot(const tiltmap_lcm::mls_snapshot_t&
     throw SnapshotError("snapshot: unknown encoding " + std::to_string(s.encoding));
   }
   tiltmap_lcm::mls_block_list_t body;
-  if (body.decode(raw.data(), 0, static_cast<int>(raw.size())) < 0)
-    throw SnapshotError("snapshot: body does not decode as mls_block_list_t");
+  try {
+    if (body.decode(raw.data(), 0, static_cast<int>(raw.size())) < 0)
+      throw SnapshotError("snapshot: body does not decode as mls_block_list_t");
+  } catch (const SnapshotError&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw SnapshotError(std::string("snapshot: body does not decode: ") + e.what());
+  }
   const size_t n = static_cast<size_t>(body.nblocks);
   if (body.nblocks < 0 || body.ni < 0 || body.nj < 0 || body.ncells < 0)
     throw SnapshotError("snapshot: negative count");
   if (!(std::isfinite(body.cell_size_m) && body.cell_size_m > 0))
     throw SnapshotError("snapshot: cell size must be positive");
+  if (static_cast<int64_t>(body.ni) * body.nj > kMaxSnapshotCells)
+    throw SnapshotError("snapshot: region larger than " + std::to_string(kMaxSnapshotCells) + " cells");
   if (body.ncells != 0 && static_cast<int64_t>(body.ncells) != static_cast<int64_t>(body.ni) * body.nj)
     throw SnapshotError("snapshot: ncells != ni * nj");
-  if (body.cell_i.size() != n || body.cell_j.size() != n || body.x.size() != n || body.kind.size() != n)
+  if (body.observed_z_min.size() != static_cast<size_t>(body.ncells) ||
+      body.observed_z_max.size() != static_cast<size_t>(body.ncells))
+    throw SnapshotError("snapshot: observed arrays disagree with ncells");
+  if (body.cell_i.size() != n || body.cell_j.size() != n || body.x.size() != n || body.y.size() != n ||
+      body.z.size() != n || body.variance.size() != n || body.height.size() != n || body.hits.size() != n ||
+      body.kind.size() != n || body.flags.size() != n)
     throw SnapshotError("snapshot: block arrays disagree with nblocks");
   return body;
 }

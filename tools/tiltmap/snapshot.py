@@ -7,7 +7,8 @@ import zlib
 
 from tiltmap_lcm import mls_block_list_t, mls_snapshot_t
 
-MAX_BODY_BYTES = 512 << 20
+MAX_BODY_BYTES = 64 << 20
+MAX_CELLS = 1 << 26
 
 
 class SnapshotError(ValueError):
@@ -50,4 +51,6 @@ def decode_snapshot(s: mls_snapshot_t) -> mls_block_list_t:
         raise SnapshotError("snapshot: negative count")
     if not (math.isfinite(body.cell_size_m) and body.cell_size_m > 0):
         raise SnapshotError("snapshot: cell size must be positive")
+    if body.ni * body.nj > MAX_CELLS:
+        raise SnapshotError(f"snapshot: region larger than {MAX_CELLS} cells")
     return body

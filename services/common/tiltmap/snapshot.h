@@ -13,8 +13,10 @@ struct SnapshotError : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// Largest body a receiver will inflate (a hostile message cannot make it allocate more).
-constexpr size_t kMaxSnapshotBodyBytes = 512u << 20;
+// Largest body a receiver will inflate, and the most cells a region may claim (a hostile message
+// cannot make a receiver allocate more).  An office map's body is about 2 MB; 64 MB is a building.
+constexpr size_t kMaxSnapshotBodyBytes = 64u << 20;
+constexpr int64_t kMaxSnapshotCells = int64_t(1) << 26;
 
 // Fills the envelope's payload, encoding, sizes and nblocks from `body` (the other envelope fields
 // are the caller's).

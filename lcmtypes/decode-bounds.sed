@@ -1,5 +1,4 @@
-# Proposed fix (for the lead: lcmtypes/CMakeLists.txt, after lcm-gen writes the C++ headers):
-#   sed -E -i -f tests/reliability/lcmgen-bounds.sed build/.../lcmgen/tiltmap_lcm/*.hpp
+# Applied by lcmtypes/CMakeLists.txt to every C++ header lcm-gen writes (sed -E -f).
 # LCM's generated _decodeNoHash resizes a vector to the message's count BEFORE checking that the
 # buffer holds that many elements, and assigns a string of length (len - 1) for any len.  So a
 # 60-byte message with a count of 2^30 makes a service zero-fill gigabytes (a multi-second stall,
