@@ -9,3 +9,5 @@
 s/^(\s*)this->([A-Za-z0-9_]+)(\[[a-z0-9]+\])?\.resize\(this->([A-Za-z0-9_]+)\);/\1if (this->\4 < 0 || this->\4 > maxlen - pos) return -1;\n&/
 # 2) strings: the encoded length includes the NUL, so it is >= 1
 s/^(\s*)if\((__[A-Za-z0-9_]+_len__) > maxlen - pos\) return -1;/\1if(\2 <= 0 || \2 > maxlen - pos) return -1;/
+# 3) elements of string arrays: the same rule for their per-element length
+s/^(\s*)if\(__elem_len > maxlen - pos\) return -1;/\1if(__elem_len <= 0 || __elem_len > maxlen - pos) return -1;/

@@ -120,8 +120,9 @@ bool MlsGrid::touched_range(int64_t& i0, int64_t& j0, int64_t& i1, int64_t& j1) 
       const Cell* base = &cells_[static_cast<size_t>(tile) * kTileCells];
       for (int k = 0; k < kTileCells; ++k) {
         if (base[k].head == kNone && !base[k].observed()) continue;
-        const int64_t i = ((dir_ti0_ + a) << kTileBits) + (k & (kTileSide - 1));
-        const int64_t j = ((dir_tj0_ + b) << kTileBits) + (k >> kTileBits);
+        // tile indices can be negative (the map grows both ways): multiply, never shift them
+        const int64_t i = (dir_ti0_ + a) * kTileSide + (k & (kTileSide - 1));
+        const int64_t j = (dir_tj0_ + b) * kTileSide + (k >> kTileBits);
         if (!any) {
           i0 = i1 = i;
           j0 = j1 = j;

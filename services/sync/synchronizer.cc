@@ -203,7 +203,8 @@ void Synchronizer::process_queue() {
 bool Synchronizer::expire_pending() {
   bool any = false;
   for (auto it = pending_.begin(); it != pending_.end();) {
-    if (bus_time_ - it->second > static_cast<int64_t>(opt_.command_timeout_s * 1e6)) {
+    // in double: a hostile utime near INT64_MAX must not overflow the difference
+    if (static_cast<double>(bus_time_) - static_cast<double>(it->second) > opt_.command_timeout_s * 1e6) {
       svc_.heartbeat().count("commands_unanswered");
       log_once("commands_unanswered", "PTU_COMMAND " + std::to_string(it->first) +
                ": neither PTU_MOTION nor ERRORS in time");
