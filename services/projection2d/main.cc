@@ -117,9 +117,9 @@ int main(int argc, char** argv) {
     tp::ProjectionParams params = params_from(config);
     tiltmap::Service svc("projection2d", config);
     Projection2d stage(svc, params);
-    svc.lcm().subscribe(config.get_string("projection2d.snapshot_channel", "MLS_SNAPSHOT"),
+    svc.subscribe_checked(config.get_string("projection2d.snapshot_channel", "MLS_SNAPSHOT"),
                         &Projection2d::on_snapshot, &stage);
-    svc.lcm().subscribe(config.get_string("projection2d.params_channel", "PROJECTION_PARAMS"),
+    svc.subscribe_checked(config.get_string("projection2d.params_channel", "PROJECTION_PARAMS"),
                         &Projection2d::on_params, &stage);
     svc.heartbeat().set_state("ready");
     return svc.run();

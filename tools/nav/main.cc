@@ -179,9 +179,9 @@ int main(int argc, char** argv) {
     tn::NavParams params = params_from(config);
     tiltmap::Service svc("nav", config);
     NavService nav(svc, params);
-    svc.lcm().subscribe(config.get_string("nav.grid_channel", "NAV_GRID"), &NavService::on_grid, &nav);
-    svc.lcm().subscribe(config.get_string("nav.pose_channel", "ROBOT_POSE"), &NavService::on_pose, &nav);
-    svc.lcm().subscribe(config.get_string("nav.goal_channel", "NAV_GOAL"), &NavService::on_goal, &nav);
+    svc.subscribe_checked(config.get_string("nav.grid_channel", "NAV_GRID"), &NavService::on_grid, &nav);
+    svc.subscribe_checked(config.get_string("nav.pose_channel", "ROBOT_POSE"), &NavService::on_pose, &nav);
+    svc.subscribe_checked(config.get_string("nav.goal_channel", "NAV_GOAL"), &NavService::on_goal, &nav);
     svc.heartbeat().set_state("ready");
     return svc.run([&](int64_t now) { nav.tick(now); }, 20);
   } catch (const std::exception& e) {

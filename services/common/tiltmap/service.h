@@ -5,9 +5,11 @@
 //   svc.lcm().subscribe("POINTS", &Handler::on_points, &handler);
 //   return svc.run([&](int64_t now) { ... periodic work ... });
 #pragma once
+#include <exception>
 #include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include <lcm/lcm-cpp.hpp>
 
@@ -30,6 +32,31 @@ class Service {
   // Counts a rejected input under `counter` and logs it (rate-limited by log_once).
   void reject(const std::string& counter, const std::string& why);
 
+  // Like lcm::LCM::subscribe(channel, &C::method, obj) for a typed handler, but the message is
+  // decoded here: one that does not decode as T is counted ("rejected_decode") and logged instead
+  // of being dropped silently inside LCM.
+  template <class T, class C>
+  void subscribe_checked(const std::string& channel,
+                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, const T*), C* obj) {
+    auto raw = std::make_unique<RawHandler>();
+    raw->fn = [this, method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch) {
+      T msg;
+      int used = -1;
+      try {
+        used = msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size));
+      } catch (const std::exception&) {
+        used = -1;
+      }
+      if (used < 0) {
+        reject("rejected_decode", "a message on " + ch + " does not decode as " + T::getTypeName());
+        return;
+      }
+      (obj->*method)(rbuf, ch, &msg);
+    };
+    lcm_->subscribe(channel, &RawHandler::handle, raw.get());
+    raw_handlers_.push_back(std::move(raw));
+  }
+
   // Dispatches messages until SIGINT/SIGTERM; `on_tick(now)` runs at least every `tick_ms`.
   // Returns the process exit code.
   int run(const std::function<void(int64_t)>& on_tick = {}, int tick_ms = 50);
@@ -40,6 +67,11 @@ class Service {
   Config config_;
   std::unique_ptr<lcm::LCM> lcm_;
   std::unique_ptr<Heartbeat> heartbeat_;
+  struct RawHandler {
+    std::function<void(const lcm::ReceiveBuffer*, const std::string&)> fn;
+    void handle(const lcm::ReceiveBuffer* rbuf, const std::string& channel) { fn(rbuf, channel); }
+  };
+  std::vector<std::unique_ptr<RawHandler>> raw_handlers_;
 };
 
 }  // namespace tiltmap
