@@ -7,7 +7,7 @@ import threading
 import time
 from pathlib import Path
 
-from tiltmap.config import Config, ConfigError, add_config_arguments
+from tiltmap.config import Config, ConfigError, add_config_arguments, config_from_args
 from tiltmap.service import Service
 from tiltmap_lcm import laser_scan_t
 
@@ -46,9 +46,7 @@ def main(argv=None) -> int:
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        config = Config.load(args.config or DEFAULTS, args.set)
-        if args.lcm_url:
-            config.values["lcm_url"] = args.lcm_url
+        config = config_from_args(args, DEFAULTS)
         params = params_from(config, args)
     except ConfigError as e:
         print(e, file=sys.stderr)

@@ -73,8 +73,9 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lcm-url", default=None, help="LCM URL (default: $LCM_DEFAULT_URL, ttl=0)")
 
 
-def config_from_args(args: argparse.Namespace) -> Config:
-    config = Config.load(args.config, args.set)
+def config_from_args(args: argparse.Namespace, defaults: str | Path | None = None) -> Config:
+    """--config FILE (or the service's defaults file), then every --set, then --lcm-url."""
+    config = Config.load(args.config or defaults, args.set)
     if getattr(args, "lcm_url", None):
         config.values["lcm_url"] = args.lcm_url
     return config
