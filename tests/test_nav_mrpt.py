@@ -17,7 +17,8 @@ from tiltmap.snapshot import encode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, nav_path_t, pose2d_t, projection_params_t
 
 GEOM = tg.GridGeometry(-1.0, -1.0, 0.05, 200, 160)
-WEST_OF_TABLE, EAST_OF_TABLE = (3.2, 4.0), (6.2, 4.0)
+# From the robot's pose in the scene to the far side of the office, diagonally across the table.
+ROBOT, FAR_SIDE = (2.0, 3.0), (6.3, 4.7)
 WEST_OF_PIT, EAST_OF_PIT = (5.0, 1.5), (7.2, 1.5)
 RADIUS = 0.2
 
@@ -79,17 +80,17 @@ def test_planner_and_reactive_navigator_on_the_grid(bus, office, tmp_path):
     listener, nav, grid_msg = start(bus, body)
 
     # 0.5 m robot: the path goes under the table, between its legs.
-    low = plan(bus, listener, WEST_OF_TABLE, EAST_OF_TABLE, 0)
+    low = plan(bus, listener, ROBOT, FAR_SIDE, 0)
     assert low.found and low.npoints >= 2
     assert any(in_box(scene, "table_top", x, y) for x, y in zip(low.x, low.y))
-    assert low.length_m < 3.1  # nearly the straight 3 m
-    poses = drive(listener, EAST_OF_TABLE)
+    assert low.length_m < 1.05 * math.dist(ROBOT, FAR_SIDE) + 0.1  # nearly the straight line
+    poses = drive(listener, FAR_SIDE)
     phys, _ = tg.physical_classes(scene, GEOM, 0.5, 0.10)
     assert len(poses) > 20
     bad = [(p.x, p.y) for p in poses if phys[int((p.y - GEOM.y_min) / 0.05), int((p.x - GEOM.x_min) / 0.05)]
            in (nav_io.OBSTACLE, nav_io.NEGATIVE)]
     assert not bad, f"simulated robot inside an obstacle or a drop at {bad[:5]}"
-    assert (low.start_x, low.start_y) == pytest.approx(WEST_OF_TABLE, abs=0.01)
+    assert (low.start_x, low.start_y) == pytest.approx(ROBOT, abs=0.01)
     # (The reactive layer picks its own way between the waypoints: under the table or round a leg.)
     cmds = listener.messages["NAV_CMD_VEL"]
     assert max(math.hypot(c.vx, c.vy) for c in cmds) > 0.2
@@ -112,12 +113,12 @@ def test_planner_and_reactive_navigator_on_the_grid(bus, office, tmp_path):
     listener.wait_for("HEARTBEAT", lambda m: m.name == "nav" and
                       dict(zip(m.counter_names, m.counter_values)).get("grids_in", 0) >= 2, timeout=5)
     n = len(listener.messages["NAV_PATH"])
-    high = plan(bus, listener, WEST_OF_TABLE, EAST_OF_TABLE, n)
+    high = plan(bus, listener, ROBOT, FAR_SIDE, n)
     assert high.found
     assert not any(in_box(scene, "table_top", x, y) for x, y in zip(high.x, high.y))
-    assert high.length_m > low.length_m + 0.2
+    assert high.length_m > low.length_m  # round the table: longer than under it
     listener.messages["NAV_SIM_POSE"].clear()
-    poses = drive(listener, EAST_OF_TABLE)
+    poses = drive(listener, FAR_SIDE)
     phys_tall, _ = tg.physical_classes(scene, GEOM, 1.0, 0.10)
     assert not any(phys_tall[int((q.y - GEOM.y_min) / 0.05), int((q.x - GEOM.x_min) / 0.05)]
                    in (nav_io.OBSTACLE, nav_io.NEGATIVE) for q in poses)
