@@ -89,10 +89,7 @@ def read_png(path: str | Path) -> np.ndarray:
     return img[:, :, 0] if channels == 1 else img
 
 
-# 5x7 glyphs, one string of 7 rows of 5 bits per character ('#' = ink).
-_GLYPHS = {
-    " ": "00000" * 7,
-}
+# 5x7 glyphs: 7 rows of 5 pixels per character ('1' = ink); a character not here is blank.
 _FONT_ROWS = {
     "A": ["01110", "10001", "10001", "11111", "10001", "10001", "10001"],
     "B": ["11110", "10001", "10001", "11110", "10001", "10001", "11110"],
