@@ -12,10 +12,8 @@ import serial
 from . import scip
 from .scip import ChecksumError, ReplySplitter, ScipError
 from .timing import ScanTiming
+from tiltmap.device_link import DeviceError, ReconnectingDevice
 
-
-class DeviceError(RuntimeError):
-    pass
 
 
 @dataclass
@@ -37,7 +35,10 @@ def host_ms() -> float:
     return time.time() * 1000.0
 
 
-class LaserDriver:
+class LaserDriver(ReconnectingDevice):
+    device_name = "laser"
+    reconnected_message = "reconnected, streaming again"
+
     def __init__(self, params: LaserParams, on_scan, counters, log, stop_event):
         self.p = params
         self.on_scan = on_scan
@@ -230,29 +231,16 @@ class LaserDriver:
                 self.start_stream()
 
     # ------------------------------------------------------------------ lifetime
-    def run(self) -> None:
-        backoff = self.p.backoff_min_s
-        first = True
-        while not self.stop_event.is_set():
-            try:
-                self.open()
-                self.handshake()
-                self.calibrate_clock()
-                self.start_stream()
-                self.state = "ready"
-                if not first:
-                    self.count("reconnects")
-                    self.log.info("laser: reconnected, streaming again")
-                first = False
-                backoff = self.p.backoff_min_s
-                self.stream()
-            except Exception as e:  # noqa: BLE001 - whatever the line brings, the driver lives on
-                self.state = "degraded"
-                self.count("device_errors")
-                self.log.once("device_error", f"laser: {e}; reopening {self.p.port} in {backoff:.1f} s")
-                self.close()
-                self.stop_event.wait(backoff)
-                backoff = min(backoff * 2, self.p.backoff_max_s)
+    def bring_up(self) -> None:
+        self.open()
+        self.handshake()
+        self.calibrate_clock()
+        self.start_stream()
+
+    def serve_until_lost(self) -> None:
+        self.stream()
+
+    def shutdown(self) -> None:
         if self.port is not None:
             try:
                 self.write(b"QT\n")

@@ -14,6 +14,7 @@ import serial
 from . import protocol
 from .profile import AxisMove, retarget, stopping_point
 from .protocol import PtuProtocolError, PtuReply
+from tiltmap.device_link import DeviceError, ReconnectingDevice
 
 # error_t codes on ERRORS
 E_LIMIT = 1            # outside the unit's position or speed limits
@@ -25,9 +26,6 @@ MOVE_ABSOLUTE, MOVE_RELATIVE, SET_SPEED, SET_ACCELERATION, SET_BASE_SPEED, HALT 
 AXIS_BITS = {"P": 1, "T": 2}
 AXIS_NAMES = {"P": "pan", "T": "tilt"}
 
-
-class DeviceError(RuntimeError):
-    pass
 
 
 class Refused(Exception):
@@ -81,7 +79,10 @@ def now_us() -> int:
     return int(time.time() * 1e6)
 
 
-class PtuDriver:
+class PtuDriver(ReconnectingDevice):
+    device_name = "ptu"
+    reconnected_message = "reconnected"
+
     def __init__(self, params: PtuParams, counters, log, stop_event, on_motion, on_state, on_error):
         self.p = params
         self.counters = counters
@@ -338,33 +339,20 @@ class PtuDriver:
                 self.on_state(self.state_dict())
                 next_state = max(next_state + state_period, now)
 
-    def run(self) -> None:
-        backoff = self.p.backoff_min_s
-        first = True
-        while not self.stop_event.is_set():
-            try:
-                self.open()
-                self.initialise()
-                self.connected = True
-                self.state = "ready"
-                if not first:
-                    self.counters.count("reconnects")
-                    self.log.info("ptu: reconnected")
-                first = False
-                backoff = self.p.backoff_min_s
-                self.serve()
-            except Exception as e:  # noqa: BLE001 - whatever the line brings, the driver lives on
-                self.state = "degraded"
-                self.counters.count("device_errors")
-                self.log.once("device_error", f"ptu: {e}; reopening {self.p.port} in {backoff:.1f} s")
-                self.close()
-                self.on_state(self.state_dict())
-                # commands that arrive while the unit is away are refused, not queued
-                self.drain_refusing()
-                self.stop_event.wait(backoff)
-                self.drain_refusing()
-                backoff = min(backoff * 2, self.p.backoff_max_s)
-        self.close()
+    def bring_up(self) -> None:
+        self.open()
+        self.initialise()
+        self.connected = True
+
+    def serve_until_lost(self) -> None:
+        self.serve()
+
+    def while_away(self, backoff_s: float) -> None:
+        self.on_state(self.state_dict())
+        # commands that arrive while the unit is away are refused, not queued
+        self.drain_refusing()
+        self.stop_event.wait(backoff_s)
+        self.drain_refusing()
 
     def drain_refusing(self) -> None:
         while True:
