@@ -185,6 +185,15 @@ float MlsGrid::carve_margin(float variance) const {
                                      opt_.carve_margin_sigmas * std::sqrt(static_cast<double>(variance))));
 }
 
+// Where the beam's free part ends, for blocks that have a position (vertical, young patch): the
+// same margin as the cells', measured along the beam to the block's mean.  (A margin of 3.5σ
+// there gave 0.986 instead of 0.978 ray consistency on the noisy office but left 7 % of a
+// vanished box's foot behind; 4.2σ: 0.992 and 18 %.)
+RayLine MlsGrid::free_line(const float o[3], const float p[3], float variance, double back, double len) const {
+  const double stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;
+  return RayLine::of(o, p, std::max(0.0, stop) * back);
+}
+
 Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   ++stats_.points_in;
   for (int k = 0; k < 3; ++k) {
@@ -269,7 +278,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const int64_t pz_fx = static_cast<int64_t>((pz * 1000.0 + 32768.0) * 1024.0 + 0.5);
   const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
   const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
-  const RayLine line = RayLine::of(o, p);
+  const RayLine line = free_line(o, p, variance, back, len);
   int64_t t_enter_fx = 0;
   int64_t z_enter_fx = static_cast<int64_t>(oz_mm * 1024.0 + 0.5);
   int64_t tile_i = INT64_MIN, tile_j = INT64_MIN;
@@ -608,7 +617,7 @@ int MlsGrid::ray_check(const Beam& beam) const {
   const float cs = static_cast<float>(opt_.cell_size_m);
   const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
   const double t_stop = 1.0 - carve_margin(beam.variance) / (back * len);
-  const RayLine line = RayLine::of(o, p);
+  const RayLine line = free_line(o, p, beam.variance, back, len);
   bool free_ok = true, end_ok = false;
   traverse_cells(fox, foy, fpx, fpy, [&](int64_t i, int64_t j, double t0, double t1) {
     const Cell* c = cell(i, j);

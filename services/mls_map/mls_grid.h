@@ -99,17 +99,26 @@ struct Beam {
   float variance;
 };
 
-// A beam's horizontal line, for the distance of a block's position to it.
+// A beam's horizontal line and where its free part ends, for the distance of a block's position
+// to it.  A vertical block (or a young patch) sits where its hits are: the beam passes through it
+// only when that point is within `radius` of the line and short of the stop (the carve margin
+// before the hit).  Without the second condition a noisy long reading (a hit 2σ behind a wall)
+// cut holes in the wall block whose cell it entered before its stop, though the block itself
+// lies beyond it: at 1 % range noise that ate walls; the office's noisy sweep had a ray
+// consistency of 0.920, 0.978 with the stop.
 struct RayLine {
   float ox, oy, ux, uy;  // origin, unit horizontal direction (0, 0 for a plumb beam)
-  static RayLine of(const float o[3], const float p[3]) {
+  float stop;            // horizontal distance from the origin where the free part ends (m)
+  // `stop_fraction`: the free part's share of the horizontal o->p distance.
+  static RayLine of(const float o[3], const float p[3], double stop_fraction = 1.0) {
     const float dx = p[0] - o[0], dy = p[1] - o[1], n = std::sqrt(dx * dx + dy * dy);
-    return n > 1e-9f ? RayLine{o[0], o[1], dx / n, dy / n} : RayLine{o[0], o[1], 0.0f, 0.0f};
+    const float stop = static_cast<float>(stop_fraction) * n;
+    return n > 1e-9f ? RayLine{o[0], o[1], dx / n, dy / n, stop} : RayLine{o[0], o[1], 0.0f, 0.0f, stop};
   }
   bool passes_near(float x, float y, float radius) const {
     const float rx = x - ox, ry = y - oy;
-    const float d = (ux == 0.0f && uy == 0.0f) ? std::sqrt(rx * rx + ry * ry) : std::fabs(rx * uy - ry * ux);
-    return d <= radius;
+    if (ux == 0.0f && uy == 0.0f) return std::sqrt(rx * rx + ry * ry) <= radius;
+    return std::fabs(rx * uy - ry * ux) <= radius && rx * ux + ry * uy <= stop;
   }
 };
 
@@ -187,6 +196,7 @@ class MlsGrid {
   void refresh_band(Cell& c) const;
   static void kalman(Block& b, float px, float py, float pz, float variance);
   float carve_margin(float variance) const;
+  RayLine free_line(const float o[3], const float p[3], float variance, double back, double len) const;
 };
 
 }  // namespace tiltmap::mls

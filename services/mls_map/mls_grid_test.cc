@@ -90,6 +90,24 @@ TEST(MlsGridCarve, CutBottom) {
   EXPECT_FLOAT_EQ(b[0].top, 1.0f);
 }
 
+// A noisy long reading (its hit 4.5 cm, 2.25σ, behind the wall) enters the wall's cell before its
+// carve stop (6 cm short of the hit), but the wall block itself, at its hits' mean, lies beyond
+// the stop: the wall keeps its hits.  One far beyond cuts it as before.
+TEST(MlsGridCarve, NoisyLongReadingDoesNotCutTheWallItPassedThrough) {
+  MlsGrid g(small_grid());
+  build_wall(g);
+  const float sigma2 = 4e-4f;  // (20 mm)²
+  beam(g, 0.525f, 0.025f, 0.5f, 2.07f, 0.025f, 0.5f, sigma2);
+  auto b = blocks_of(g, 40, 0);
+  ASSERT_EQ(b.size(), 1u);
+  EXPECT_FLOAT_EQ(b[0].bottom, 0.0f);
+  EXPECT_FLOAT_EQ(b[0].top, 1.0f);
+  EXPECT_EQ(g.stats().blocks_split, 0);
+  beam(g, 0.525f, 0.025f, 0.5f, 2.5f, 0.025f, 0.5f, sigma2);
+  EXPECT_EQ(blocks_of(g, 40, 0).size(), 2u);
+  EXPECT_EQ(g.stats().blocks_split, 1);
+}
+
 TEST(MlsGridCarve, SplitInTheMiddle) {
   MlsGrid g(small_grid());
   build_wall(g);
