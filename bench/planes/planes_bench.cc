@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <iostream>
 #include <sstream>
+#include <string>
 
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Shape_detection/Efficient_RANSAC.h>
@@ -56,7 +57,7 @@ std::string plane_json(int id, const Eigen::Vector3d& point, const Eigen::Vector
 struct Run {
   double ms_median = 0, ms_min = 0, normals_ms = 0;
   int64_t candidates = 0;
-  std::string planes;
+  std::string planes = "[]";
 };
 
 Run run_ours(const std::vector<tp::Block>& blocks, const tp::PlaneOptions& opt, int repeat) {
@@ -155,11 +156,15 @@ int main(int argc, char** argv) {
       normals = tp::block_normals(blocks, opt);
       normal_times.push_back(ms(t0, Clock::now()));
     }
-    Run similar = run_ours(blocks, opt, repeat);
+    // --methods similar,original,cgal (the default: all three); e.g. `--methods similar` to profile one.
+    const std::string methods = "," + config.get_string("methods", "similar,original,cgal") + ",";
+    auto wanted = [&](const char* m) { return methods.find("," + std::string(m) + ",") != std::string::npos; };
+    Run similar, original, cgal;
+    if (wanted("similar")) similar = run_ours(blocks, opt, repeat);
     tp::PlaneOptions original_opt = opt;
     original_opt.similar_normal_test = false;
-    Run original = run_ours(blocks, original_opt, std::max(1, repeat / 3));
-    Run cgal = run_cgal(blocks, normals, opt, repeat);
+    if (wanted("original")) original = run_ours(blocks, original_opt, std::max(1, repeat / 3));
+    if (wanted("cgal")) cgal = run_cgal(blocks, normals, opt, repeat);
     std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f,\n", input.body.nblocks, median(normal_times));
     for (auto [name, r] : {std::pair<const char*, Run*>{"similar", &similar}, {"original", &original}, {"cgal", &cgal}})
       std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"candidates\": %lld, \"planes\": %s},\n", name, r->ms_median,

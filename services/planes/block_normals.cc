@@ -1,77 +1,176 @@
 // Normals per block by PCA over its neighbourhood (DESIGN §6; thesis §6.5 steps 1-3).
+//
+// Speed (issue 6): the blocks of each kind are laid out by (j, i, bottom), so the cells i - r ..
+// i + r of one row are one contiguous run, split in three (di < 0, di = 0, di > 0) by the dense
+// cell table; each block's points' moments sit next to its span, in that order.  A block's
+// neighbours' moments go into 9 bins by the signs of (di, dj), from which the full neighbourhood
+// and its four halves are sums of bins (no neighbour list, no second pass).  The flatness of each
+// comes from the eigenvalues alone (the characteristic cubic: Newton from 0 for the smallest root,
+// which converges from below for a positive semi-definite matrix, the other two from the
+// quadratic left), and only the winner's normal is computed (cross products of the rows of
+// C - λ0·I).  No allocation per block.
+#include <algorithm>
 #include <cmath>
 
-#include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
 
-#include "cell_index.h"
 #include "plane_detector.h"
 
 namespace tiltmap::planes {
 namespace {
 
-// First and second moments of a set of points (the upper triangle only): enough for a covariance.
+// First and second moments of a set of points: n, sx, sy, sz, xx, xy, xz, yy, yz, zz.
 struct Moments {
-  double n = 0;  // points
-  int blocks = 0;
-  double s[3] = {0, 0, 0};
-  double q[6] = {0, 0, 0, 0, 0, 0};  // xx, xy, xz, yy, yz, zz
+  double v[10] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
   inline void add(const Moments& m) {
-    n += m.n;
-    blocks += m.blocks;
-    for (int a = 0; a < 3; ++a) s[a] += m.s[a];
-    for (int a = 0; a < 6; ++a) q[a] += m.q[a];
+    for (int a = 0; a < 10; ++a) v[a] += m.v[a];
   }
-  void add_point(const Eigen::Vector3d& p) {
-    n += 1;
-    for (int a = 0; a < 3; ++a) s[a] += p[a];
-    q[0] += p.x() * p.x(); q[1] += p.x() * p.y(); q[2] += p.x() * p.z();
-    q[3] += p.y() * p.y(); q[4] += p.y() * p.z(); q[5] += p.z() * p.z();
+  void add_point(double x, double y, double z) {
+    v[0] += 1; v[1] += x; v[2] += y; v[3] += z;
+    v[4] += x * x; v[5] += x * y; v[6] += x * z; v[7] += y * y; v[8] += y * z; v[9] += z * z;
   }
 };
 
 // The points a block stands for: its mean, or the bottom, middle and top of a vertical span.
 Moments block_moments(const Block& b) {
   Moments m;
+  const Eigen::Vector3d c = b.centre();
   if (b.vertical) {
-    m.add_point(Eigen::Vector3d(b.x, b.y, b.z - b.height));
-    m.add_point(b.centre());
-    m.add_point(Eigen::Vector3d(b.x, b.y, b.z));
+    m.add_point(b.x, b.y, b.z - b.height);
+    m.add_point(c.x(), c.y(), c.z());
+    m.add_point(b.x, b.y, b.z);
   } else {
-    m.add_point(b.centre());
+    m.add_point(c.x(), c.y(), c.z());
   }
-  m.blocks = 1;
   return m;
 }
 
-// Normal = eigenvector of the smallest eigenvalue; flatness = the smallest eigenvalue over the
-// middle one (0 for a perfect plane; scale-free, so a wall's tall spans do not make it look flat).  Returns false for a degenerate set (a line or a point).
-bool pca_normal(const Moments& m, Eigen::Vector3d& normal, double& flatness) {
-  if (m.n < 3) return false;
-  const Eigen::Vector3d mean(m.s[0] / m.n, m.s[1] / m.n, m.s[2] / m.n);
-  Eigen::Matrix3d cov;
-  cov(0, 0) = m.q[0] / m.n - mean.x() * mean.x();
-  cov(0, 1) = cov(1, 0) = m.q[1] / m.n - mean.x() * mean.y();
-  cov(0, 2) = cov(2, 0) = m.q[2] / m.n - mean.x() * mean.z();
-  cov(1, 1) = m.q[3] / m.n - mean.y() * mean.y();
-  cov(1, 2) = cov(2, 1) = m.q[4] / m.n - mean.y() * mean.z();
-  cov(2, 2) = m.q[5] / m.n - mean.z() * mean.z();
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
-  es.computeDirect(cov);
-  const Eigen::Vector3d& ev = es.eigenvalues();  // ascending
-  double trace = ev.sum();
-  if (!(trace > 1e-12)) return false;
-  // Collinear points (one vertical block, a row of patches) fix no plane.
-  if (ev(1) < 1e-3 * trace) return false;
-  normal = es.eigenvectors().col(0).normalized();
-  flatness = std::max(0.0, ev(0)) / ev(1);
+// The covariance's upper triangle: xx, xy, xz, yy, yz, zz.
+struct Cov {
+  double a[6];
+};
+
+Cov covariance(const Moments& m) {
+  const double n = m.v[0];
+  const double mx = m.v[1] / n, my = m.v[2] / n, mz = m.v[3] / n;
+  return {{m.v[4] / n - mx * mx, m.v[5] / n - mx * my, m.v[6] / n - mx * mz, m.v[7] / n - my * my,
+           m.v[8] / n - my * mz, m.v[9] / n - mz * mz}};
+}
+
+// Flatness = the smallest eigenvalue over the middle one (0 for a perfect plane; scale-free, so
+// a wall's tall spans do not make it look flat); also the smallest eigenvalue.  False for a
+// degenerate set (a line or a point: collinear points fix no plane).
+bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness) {
+  if (m.v[0] < 3) return false;
+  cov = covariance(m);
+  const double xx = cov.a[0], xy = cov.a[1], xz = cov.a[2], yy = cov.a[3], yz = cov.a[4], zz = cov.a[5];
+  const double t = xx + yy + zz;
+  if (!(t > 1e-12)) return false;
+  // det(λI - C) = λ³ - t λ² + c1 λ - c0.
+  const double c1 = xx * yy - xy * xy + xx * zz - xz * xz + yy * zz - yz * yz;
+  const double c0 = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz);
+  double l = 0;
+  if (c0 > 0 && c1 > 0) {
+    for (int it = 0; it < 60; ++it) {
+      const double q = ((l - t) * l + c1) * l - c0;
+      const double dq = (3 * l - 2 * t) * l + c1;
+      if (!(dq > 0)) break;
+      const double step = q / dq;  // <= 0 below the smallest root
+      l -= step;
+      if (std::fabs(step) <= 1e-14 * t) break;
+    }
+    l = std::clamp(l, 0.0, t / 3);
+  }
+  const double s = t - l, p = std::max(0.0, c1 - l * s);  // λ1 + λ2, λ1 λ2
+  const double root = std::sqrt(std::max(0.0, s * s - 4 * p));
+  const double l1 = s + root > 0 ? 2 * p / (s + root) : 0;  // the smaller of the two, stably
+  if (l1 < 1e-3 * t) return false;
+  lambda0 = l;
+  flatness = l / l1;
   return std::isfinite(flatness);
 }
 
-// Two blocks are neighbours in height when their spans come within `reach` of each other.
-bool near_in_height(const Block& a, const Block& b, double reach) {
-  double a_lo = a.z - a.height, b_lo = b.z - b.height;
-  return b_lo <= a.z + reach && a_lo <= b.z + reach;
+// The eigenvector of λ0: the longest cross product of two rows of C - λ0·I.
+Eigen::Vector3d smallest_eigenvector(const Cov& c, double l) {
+  const Eigen::Vector3d r0(c.a[0] - l, c.a[1], c.a[2]), r1(c.a[1], c.a[3] - l, c.a[4]),
+      r2(c.a[2], c.a[4], c.a[5] - l);
+  Eigen::Vector3d best = r0.cross(r1);
+  double nb = best.squaredNorm();
+  for (const Eigen::Vector3d& v : {Eigen::Vector3d(r0.cross(r2)), Eigen::Vector3d(r1.cross(r2))}) {
+    const double nv = v.squaredNorm();
+    if (nv > nb) { best = v; nb = nv; }
+  }
+  if (!(nb > 0)) return Eigen::Vector3d::Zero();
+  return best / std::sqrt(nb);
 }
+
+// The blocks of one kind by cell: positions sorted by (j, i, bottom).  Row(jj, i0, i1, cut) gives
+// the runs of cells i0..i-1, i, i+1..i1 of row jj (cut = {begin, end of i-1 run = begin of i,
+// begin of i+1, end}); through a dense table over the bounding box or, when that would be much
+// larger than the block list (a hostile snapshot), a binary search.
+class KindCells {
+ public:
+  KindCells(const std::vector<Block>& blocks, bool vertical) {
+    for (size_t k = 0; k < blocks.size(); ++k)
+      if (blocks[k].vertical == vertical) order_.push_back(int(k));
+    if (order_.empty()) return;
+    std::vector<float> lo(blocks.size());
+    for (int k : order_) lo[k] = blocks[k].z - blocks[k].height;
+    std::sort(order_.begin(), order_.end(), [&](int a, int b) {
+      const Block &p = blocks[a], &q = blocks[b];
+      if (p.j != q.j) return p.j < q.j;
+      if (p.i != q.i) return p.i < q.i;
+      if (lo[a] != lo[b]) return lo[a] < lo[b];
+      return a < b;
+    });
+    min_i_ = max_i_ = blocks[order_[0]].i;
+    min_j_ = max_j_ = blocks[order_[0]].j;
+    for (int k : order_) {
+      min_i_ = std::min(min_i_, blocks[k].i); max_i_ = std::max(max_i_, blocks[k].i);
+      min_j_ = std::min(min_j_, blocks[k].j); max_j_ = std::max(max_j_, blocks[k].j);
+    }
+    const int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
+    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(order_.size()));
+    if (dense_) {
+      ni_ = int(ni);
+      start_.assign(size_t(ni * nj) + 1, 0);
+      for (int k : order_) ++start_[cell(blocks[k].i, blocks[k].j) + 1];
+      for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
+    } else {
+      keys_.reserve(order_.size());
+      for (int k : order_) keys_.push_back({blocks[k].j, blocks[k].i});
+    }
+  }
+  const std::vector<int>& order() const { return order_; }
+  // Positions of the first block at or after cell (i, j) in (j, i) order.
+  int first_at(int64_t i, int64_t j) const {
+    if (dense_) {
+      if (j < min_j_) return 0;
+      if (j > max_j_) return int(order_.size());
+      i = std::clamp<int64_t>(i, min_i_, int64_t(max_i_) + 1);
+      return i > max_i_ ? start_[cell(min_i_, int(j)) + size_t(ni_)] : start_[cell(int(i), int(j))];
+    }
+    const std::pair<int64_t, int64_t> key(j, i);
+    return int(std::lower_bound(keys_.begin(), keys_.end(), key,
+                                [](const std::pair<int32_t, int32_t>& a, const std::pair<int64_t, int64_t>& b) {
+                                  return a.first != b.first ? a.first < b.first : a.second < b.second;
+                                }) - keys_.begin());
+  }
+  void row(int64_t jj, int64_t i, int r, int cut[4]) const {
+    cut[0] = first_at(i - r, jj);
+    cut[1] = first_at(i, jj);
+    cut[2] = first_at(i + 1, jj);
+    cut[3] = first_at(i + r + 1, jj);
+  }
+
+ private:
+  size_t cell(int i, int j) const { return size_t(j - min_j_) * size_t(ni_) + size_t(i - min_i_); }
+  std::vector<int> order_;
+  bool dense_ = true;
+  int min_i_ = 0, max_i_ = -1, min_j_ = 0, max_j_ = -1, ni_ = 0;
+  std::vector<int> start_;
+  std::vector<std::pair<int32_t, int32_t>> keys_;
+};
 
 }  // namespace
 
@@ -79,57 +178,65 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   const size_t n = blocks.size();
   std::vector<Eigen::Vector3d> normals(n, Eigen::Vector3d::Zero());
   if (n == 0) return normals;
-  CellIndex index(blocks);
-  std::vector<Moments> own(n);
-  for (size_t k = 0; k < n; ++k) own[k] = block_moments(blocks[k]);
   const int r = std::max(0, opt.radius_cells);
   const double reach = r * opt.cell_size_m;
   // Below this flatness the full neighbourhood is trusted; above it the block may sit on an edge.
   constexpr double kFlatEnough = 0.05;
-  struct Near {
-    int block, di, dj;
-  };
-  std::vector<Near> near;
-  for (size_t k = 0; k < n; ++k) {
-    const Block& b = blocks[k];
-    Moments full;
-    full.add(own[k]);
-    auto neighbour = [&](int other) {
-      if (other == static_cast<int>(k)) return false;
-      const Block& o = blocks[other];
-      return o.vertical == b.vertical && near_in_height(b, o, reach);
-    };
-    near.clear();
-    index.for_each_near(b.i, b.j, r, [&](int other, int di, int dj) {
-      if (!neighbour(other)) return;
-      full.add(own[other]);
-      near.push_back({other, di, dj});
-    });
-    Eigen::Vector3d best;
-    double best_flat = 1e9;
-    Eigen::Vector3d cand;
-    double flat;
-    if (pca_normal(full, cand, flat)) { best = cand; best_flat = flat; }
-    if (best_flat > kFlatEnough) {
-      // Maybe an edge: the +i, -i, +j and -j halves of the neighbourhood, each with the block.
-      Moments half[4];
-      for (auto& h : half) h.add(own[k]);
-      for (const Near& q : near) {
-        if (q.di > 0) half[0].add(own[q.block]);
-        if (q.di < 0) half[1].add(own[q.block]);
-        if (q.dj > 0) half[2].add(own[q.block]);
-        if (q.dj < 0) half[3].add(own[q.block]);
-      }
-      // A half must hold a fair share of the blocks to speak for the block.
-      for (auto& h : half) {
-        if (h.blocks < std::max(4.0, 0.3 * full.blocks)) continue;
-        if (pca_normal(h, cand, flat) && flat < best_flat) { best = cand; best_flat = flat; }
-      }
+  std::vector<float> lo, hi;
+  std::vector<Moments> own;
+  for (bool vertical : {false, true}) {
+    const KindCells cells(blocks, vertical);
+    const std::vector<int>& order = cells.order();
+    const size_t m = order.size();
+    const double points_per_block = vertical ? 3 : 1;
+    // Per position in `order`: the span (bottom, top) and the moments.
+    lo.resize(m); hi.resize(m); own.resize(m);
+    for (size_t q = 0; q < m; ++q) {
+      const Block& b = blocks[order[q]];
+      lo[q] = b.z - b.height;
+      hi[q] = b.z;
+      own[q] = block_moments(b);
     }
-    if (best_flat > 1e8) continue;
-    // One sign convention for every normal (the tests compare them unoriented anyway).
-    if (best.z() < 0 || (best.z() == 0 && (best.x() < 0 || (best.x() == 0 && best.y() < 0)))) best = -best;
-    normals[k] = best;
+    for (size_t q = 0; q < m; ++q) {
+      const int k = order[q];
+      const Block& b = blocks[k];
+      // Two blocks are neighbours in height when their spans come within `reach` of each other.
+      const double top = double(hi[q]) + reach, bottom = double(lo[q]) - reach;
+      Moments bin[9];  // by (sign di + 1) * 3 + (sign dj + 1); the block itself in bin 4
+      for (int dj = -r; dj <= r; ++dj) {
+        const int sj = dj < 0 ? 0 : (dj == 0 ? 1 : 2);
+        int cut[4];
+        cells.row(int64_t(b.j) + dj, b.i, r, cut);
+        for (int seg = 0; seg < 3; ++seg) {
+          Moments& acc = bin[seg * 3 + sj];
+          for (int o = cut[seg]; o < cut[seg + 1]; ++o)
+            if (double(lo[o]) <= top && double(hi[o]) >= bottom) acc.add(own[o]);
+        }
+      }
+      Moments full;
+      for (const Moments& x : bin) full.add(x);
+      Cov best_cov{}, cov{};
+      double best_l = 0, best_flat = 1e9, l, flat;
+      if (pca_flatness(full, cov, l, flat)) { best_cov = cov; best_l = l; best_flat = flat; }
+      if (best_flat > kFlatEnough) {
+        // Maybe an edge: the +i, -i, +j and -j halves of the neighbourhood, each with the block.
+        static constexpr int kHalf[4][3] = {{6, 7, 8}, {0, 1, 2}, {2, 5, 8}, {0, 3, 6}};
+        const double full_blocks = full.v[0] / points_per_block;
+        for (const auto& h : kHalf) {
+          Moments half = own[q];
+          for (int c : h) half.add(bin[c]);
+          // A half must hold a fair share of the blocks to speak for the block.
+          if (half.v[0] / points_per_block < std::max(4.0, 0.3 * full_blocks) - 1e-9) continue;
+          if (pca_flatness(half, cov, l, flat) && flat < best_flat) { best_cov = cov; best_l = l; best_flat = flat; }
+        }
+      }
+      if (best_flat > 1e8) continue;
+      Eigen::Vector3d best = smallest_eigenvector(best_cov, best_l);
+      if (!(best.squaredNorm() > 0.5) || !best.allFinite()) continue;
+      // One sign convention for every normal (the tests compare them unoriented anyway).
+      if (best.z() < 0 || (best.z() == 0 && (best.x() < 0 || (best.x() == 0 && best.y() < 0)))) best = -best;
+      normals[k] = best;
+    }
   }
   return normals;
 }
