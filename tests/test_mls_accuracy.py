@@ -104,14 +104,46 @@ def test_ray_consistency_holdout(built):
     """Every 5th scan held out of the map, its beams judged against the rest.  Measured: office
     0.79, corridor 0.87, far below the issue's 0.98: a single sweep samples the far floor one scan
     line per cell row (12 cm apart at 4 m), so a held-out beam often ends in a cell no other beam
-    hit.  Almost every failure is that ('end missing'); free-space violations are < 0.1 %."""
+    hit.  Almost every failure is that ('end missing'); free-space violations are < 0.1 %.  The
+    ceiling the sampling allows (held-out office beams whose end cell some kept beam hit within
+    half a cell of the height) is 0.796."""
     name, _, _, figures, _, _ = built
     assert figures["mls.ray_consistency_holdout"] >= 0.75, (name, figures["mls.ray_consistency_holdout"])
 
 
-@pytest.mark.xfail(reason="single-sweep sampling: see test_ray_consistency_holdout", strict=False)
-def test_ray_consistency_holdout_issue_target(built):
-    assert built[3]["mls.ray_consistency_holdout"] >= 0.98
+@pytest.fixture(scope="module")
+def session_figures(tmp_path_factory):
+    """OctoMap's protocol on a robot session: ten sweeps (3D scans) from ten poses through the
+    office, exact and with the laser's noise."""
+    scene = Scene.load(paths.SCENES / "office.json")
+    out = {}
+    for noise in (0, 1):
+        log = tmp_path_factory.mktemp("session") / f"session{noise}.lcmlog"
+        mls_eval.write_sweeps_log(log, mls_eval.session_clouds(scene, noise_scale=noise, seed=3))
+        out[noise] = mls_eval.replay(log, None, mls_eval.grid_settings(scene), binary=BINARY)
+        print("session noise", noise, {k: v for k, v in out[noise].items() if "consistency" in k})
+    return out
+
+
+def test_ray_consistency_holdout_on_a_session(session_figures):
+    """With scans from ten poses the sampling no longer bounds the held-out figure.  Measured, exact:
+    all 0.9976, every 5th scan held out 0.9869, every 5th sweep 0.9774 (OctoMap on FR-079: 97.27 %
+    and 96.00 %).  With 1 % range noise: 0.940, 0.898, 0.877: a block is one-shot, so a noisy beam
+    that passes a wall block 3-4σ before its hit (the block's mean sits in front of the wall: its
+    cell cuts its hits off on one side) carves it, where OctoMap's log-odds need several misses."""
+    exact, noisy = session_figures[0], session_figures[1]
+    assert exact["mls.replay_sweeps"] == 10
+    assert exact["mls.ray_consistency"] >= 0.99
+    assert exact["mls.ray_consistency_holdout"] >= 0.98
+    assert exact["mls.ray_consistency_holdout_sweeps"] >= 0.97
+    assert noisy["mls.ray_consistency"] >= 0.93
+    assert noisy["mls.ray_consistency_holdout_sweeps"] >= 0.86
+
+
+@pytest.mark.xfail(reason="one-shot blocks under noise: see test_ray_consistency_holdout_on_a_session", strict=False)
+def test_ray_consistency_holdout_sweeps_issue_target(session_figures):
+    assert session_figures[0]["mls.ray_consistency_holdout_sweeps"] >= 0.98
+    assert session_figures[1]["mls.ray_consistency_holdout_sweeps"] >= 0.96
 
 
 def test_changing_room(tmp_path):

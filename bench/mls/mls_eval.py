@@ -6,7 +6,9 @@ model, exact ranges); the map is built offline by `tiltmap-mls-map --replay LOG 
 the same code path as the server."""
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import subprocess
 from pathlib import Path
 
@@ -24,6 +26,23 @@ def sweep_clouds(scene: Scene, sweep_id: int = 0, t: float | None = None, seq0: 
     scans = synthetic_sweep(scene, t=t, **kw)
     clouds = mls_io.clouds_from_sweep(scans, sweep_id=sweep_id, seq0=seq0, t0_utime=t0_utime)
     return scans, clouds
+
+
+# A robot session for OctoMap's held-out protocol: ten sweeps, each a 3D scan from its own pose
+# along the office's free middle (y = 3, clear of the table, the box and the pit), turning 36° a
+# stop so that together they look every way.
+SESSION_POSES = [(1.0 + 0.5 * k, 3.0, math.radians(36.0 * k)) for k in range(10)]
+
+
+def session_clouds(scene: Scene, poses=SESSION_POSES, **kw) -> list[list]:
+    """One sweep's clouds per pose (sweep ids 0..), scan sequence and time running on."""
+    sweeps, seq, t0 = [], 0, 1_000_000_000
+    for k, pose in enumerate(poses):
+        _, clouds = sweep_clouds(dataclasses.replace(scene, robot=pose), sweep_id=k, seq0=seq, t0_utime=t0, **kw)
+        sweeps.append(clouds)
+        seq += len(clouds)
+        t0 = clouds[-1].utime + 1_000_000
+    return sweeps
 
 
 def done_event(utime: int, sweep_id: int) -> tuple[int, str, bytes]:

@@ -1,6 +1,7 @@
 #include "replay.h"
 
 #include <chrono>
+#include <climits>
 #include <ctime>
 #include <cstdio>
 #include <cstdlib>
@@ -26,12 +27,21 @@ double thread_cpu_s() {
 
 struct Scan {
   std::vector<Beam> beams;
+  int64_t sweep = -1;  // ordinal of its sweep in the log (0, 1, ...)
 };
 
-double consistency(const MlsGrid& grid, const std::vector<Scan>& scans, int holdout, bool held_out_only) {
+// Held out of the map: every holdout-th scan, or (by_sweep) every scan of every holdout-th sweep.
+bool held_out(const Scan& scan, size_t index, int holdout, bool by_sweep) {
+  if (holdout <= 1) return false;
+  const int64_t k = by_sweep ? scan.sweep : static_cast<int64_t>(index);
+  return k % holdout == 0;
+}
+
+double consistency(const MlsGrid& grid, const std::vector<Scan>& scans, int holdout, bool held_out_only,
+                   bool by_sweep = false) {
   int64_t ok = 0, n = 0, why[4] = {0, 0, 0, 0};
   for (size_t s = 0; s < scans.size(); ++s) {
-    if (held_out_only && (holdout <= 1 || s % static_cast<size_t>(holdout) != 0)) continue;
+    if (held_out_only && !held_out(scans[s], s, holdout, by_sweep)) continue;
     for (const Beam& b : scans[s].beams) {
       ++n;
       const int r = grid.ray_check(b);
@@ -60,7 +70,7 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
     return 2;
   }
   std::vector<Scan> scans;
-  int64_t bad = 0;
+  int64_t bad = 0, sweeps = 0, last_sweep_id = INT64_MIN;
   for (const lcm::LogEvent* e = log.readNextEvent(); e; e = log.readNextEvent()) {
     if (e->channel != channel) continue;
     tiltmap_lcm::point_cloud_t c;
@@ -76,6 +86,11 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
       continue;
     }
     Scan s;
+    if (c.sweep_id != last_sweep_id) {
+      ++sweeps;
+      last_sweep_id = c.sweep_id;
+    }
+    s.sweep = sweeps - 1;
     s.beams.reserve(static_cast<size_t>(c.npoints));
     for (int32_t k = 0; k < c.npoints; ++k) {
       const int32_t oi = c.origin_index[static_cast<size_t>(k)];
@@ -120,6 +135,16 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
       if (s % static_cast<size_t>(holdout) != 0)
         for (const Beam& b : scans[s].beams) partial.insert(b.origin, b.point, b.variance);
     std::printf("mls.ray_consistency_holdout: %.4f fraction\n", consistency(partial, scans, holdout, true));
+  }
+  // OctoMap's protocol (Hornung et al. 2013, FR-079: every 5th 3D scan held out): whole sweeps,
+  // each a 3D scan from its own pose, judged against the map of the others.
+  if (holdout > 1 && sweeps >= holdout) {
+    MlsGrid partial(options);
+    for (size_t s = 0; s < scans.size(); ++s)
+      if (!held_out(scans[s], s, holdout, true))
+        for (const Beam& b : scans[s].beams) partial.insert(b.origin, b.point, b.variance);
+    std::printf("mls.replay_sweeps: %lld sweeps\n", static_cast<long long>(sweeps));
+    std::printf("mls.ray_consistency_holdout_sweeps: %.4f fraction\n", consistency(partial, scans, holdout, true, true));
   }
   std::fflush(stdout);
   if (!out_path.empty()) {
