@@ -56,24 +56,29 @@ std::string plane_json(int id, const Eigen::Vector3d& point, const Eigen::Vector
 
 struct Run {
   double ms_median = 0, ms_min = 0, normals_ms = 0;
-  int64_t candidates = 0;
+  int64_t candidates = 0, draws = 0, fans = 0;
+  double ransac_ms = 0;
   std::string planes = "[]";
 };
 
 Run run_ours(const std::vector<tp::Block>& blocks, const tp::PlaneOptions& opt, int repeat) {
   Run run;
-  std::vector<double> total, normals;
+  std::vector<double> total, normals, ransac;
   tp::PlaneResult r;
   for (int k = 0; k < repeat; ++k) {
     auto t0 = Clock::now();
     r = tp::detect_planes(blocks, opt);
     total.push_back(ms(t0, Clock::now()));
     normals.push_back(r.normals_ms);
+    ransac.push_back(r.ransac_ms);
   }
   run.ms_median = median(total);
   run.ms_min = *std::min_element(total.begin(), total.end());
   run.normals_ms = median(normals);
+  run.ransac_ms = median(ransac);
   run.candidates = r.candidates;
+  run.draws = r.draws;
+  run.fans = r.fans_refused;
   std::ostringstream o;
   for (size_t k = 0; k < r.planes.size(); ++k)
     o << (k ? ", " : "") << plane_json(r.planes[k].id, r.planes[k].point, r.planes[k].normal, r.planes[k].inliers,
@@ -167,8 +172,10 @@ int main(int argc, char** argv) {
     if (wanted("cgal")) cgal = run_cgal(blocks, normals, opt, repeat);
     std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f,\n", input.body.nblocks, median(normal_times));
     for (auto [name, r] : {std::pair<const char*, Run*>{"similar", &similar}, {"original", &original}, {"cgal", &cgal}})
-      std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"candidates\": %lld, \"planes\": %s},\n", name, r->ms_median,
-                  r->ms_min, static_cast<long long>(r->candidates), r->planes.c_str());
+      std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"normals_ms\": %.4f, \"ransac_ms\": %.4f, \"candidates\": %lld, "
+                  "\"draws\": %lld, \"fans_refused\": %lld, \"planes\": %s},\n",
+                  name, r->ms_median, r->ms_min, r->normals_ms, r->ransac_ms, static_cast<long long>(r->candidates),
+                  static_cast<long long>(r->draws), static_cast<long long>(r->fans), r->planes.c_str());
     std::printf(" \"repeat\": %d}\n", repeat);
     return 0;
   } catch (const std::exception& e) {

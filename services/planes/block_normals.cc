@@ -1,6 +1,6 @@
 // Normals per block by PCA over its neighbourhood (DESIGN §6; thesis §6.5 steps 1-3).
 //
-// Speed (issue 6): the blocks of each kind are laid out by (j, i, bottom), so the cells i - r ..
+// Speed (issue 6): the blocks of each kind are laid out by (j, i) (KindGrid), so the cells i - r ..
 // i + r of one row are one contiguous run, split in three (di < 0, di = 0, di > 0) by the dense
 // cell table; each block's points' moments sit next to its span, in that order.  A block's
 // neighbours' moments go into 9 bins by the signs of (di, dj), from which the full neighbourhood
@@ -14,6 +14,7 @@
 
 #include <Eigen/Geometry>
 
+#include "cell_index.h"
 #include "plane_detector.h"
 
 namespace tiltmap::planes {
@@ -104,74 +105,6 @@ Eigen::Vector3d smallest_eigenvector(const Cov& c, double l) {
   return best / std::sqrt(nb);
 }
 
-// The blocks of one kind by cell: positions sorted by (j, i, bottom).  Row(jj, i0, i1, cut) gives
-// the runs of cells i0..i-1, i, i+1..i1 of row jj (cut = {begin, end of i-1 run = begin of i,
-// begin of i+1, end}); through a dense table over the bounding box or, when that would be much
-// larger than the block list (a hostile snapshot), a binary search.
-class KindCells {
- public:
-  KindCells(const std::vector<Block>& blocks, bool vertical) {
-    for (size_t k = 0; k < blocks.size(); ++k)
-      if (blocks[k].vertical == vertical) order_.push_back(int(k));
-    if (order_.empty()) return;
-    std::vector<float> lo(blocks.size());
-    for (int k : order_) lo[k] = blocks[k].z - blocks[k].height;
-    std::sort(order_.begin(), order_.end(), [&](int a, int b) {
-      const Block &p = blocks[a], &q = blocks[b];
-      if (p.j != q.j) return p.j < q.j;
-      if (p.i != q.i) return p.i < q.i;
-      if (lo[a] != lo[b]) return lo[a] < lo[b];
-      return a < b;
-    });
-    min_i_ = max_i_ = blocks[order_[0]].i;
-    min_j_ = max_j_ = blocks[order_[0]].j;
-    for (int k : order_) {
-      min_i_ = std::min(min_i_, blocks[k].i); max_i_ = std::max(max_i_, blocks[k].i);
-      min_j_ = std::min(min_j_, blocks[k].j); max_j_ = std::max(max_j_, blocks[k].j);
-    }
-    const int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
-    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(order_.size()));
-    if (dense_) {
-      ni_ = int(ni);
-      start_.assign(size_t(ni * nj) + 1, 0);
-      for (int k : order_) ++start_[cell(blocks[k].i, blocks[k].j) + 1];
-      for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
-    } else {
-      keys_.reserve(order_.size());
-      for (int k : order_) keys_.push_back({blocks[k].j, blocks[k].i});
-    }
-  }
-  const std::vector<int>& order() const { return order_; }
-  // Positions of the first block at or after cell (i, j) in (j, i) order.
-  int first_at(int64_t i, int64_t j) const {
-    if (dense_) {
-      if (j < min_j_) return 0;
-      if (j > max_j_) return int(order_.size());
-      i = std::clamp<int64_t>(i, min_i_, int64_t(max_i_) + 1);
-      return i > max_i_ ? start_[cell(min_i_, int(j)) + size_t(ni_)] : start_[cell(int(i), int(j))];
-    }
-    const std::pair<int64_t, int64_t> key(j, i);
-    return int(std::lower_bound(keys_.begin(), keys_.end(), key,
-                                [](const std::pair<int32_t, int32_t>& a, const std::pair<int64_t, int64_t>& b) {
-                                  return a.first != b.first ? a.first < b.first : a.second < b.second;
-                                }) - keys_.begin());
-  }
-  void row(int64_t jj, int64_t i, int r, int cut[4]) const {
-    cut[0] = first_at(i - r, jj);
-    cut[1] = first_at(i, jj);
-    cut[2] = first_at(i + 1, jj);
-    cut[3] = first_at(i + r + 1, jj);
-  }
-
- private:
-  size_t cell(int i, int j) const { return size_t(j - min_j_) * size_t(ni_) + size_t(i - min_i_); }
-  std::vector<int> order_;
-  bool dense_ = true;
-  int min_i_ = 0, max_i_ = -1, min_j_ = 0, max_j_ = -1, ni_ = 0;
-  std::vector<int> start_;
-  std::vector<std::pair<int32_t, int32_t>> keys_;
-};
-
 }  // namespace
 
 std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, const PlaneOptions& opt) {
@@ -185,7 +118,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   std::vector<float> lo, hi;
   std::vector<Moments> own;
   for (bool vertical : {false, true}) {
-    const KindCells cells(blocks, vertical);
+    const KindGrid cells(blocks, [&](int k) { return blocks[k].vertical == vertical; });
     const std::vector<int>& order = cells.order();
     const size_t m = order.size();
     const double points_per_block = vertical ? 3 : 1;

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <unordered_map>
+#include <unordered_set>
 #include <vector>
 
 #include "plane_detector.h"
@@ -64,6 +65,125 @@ class CellIndex {
   int min_i_ = 0, max_i_ = -1, min_j_ = 0, max_j_ = -1, ni_ = 0, nj_ = 0;
   std::vector<int> start_, members_;
   std::unordered_map<int64_t, std::vector<int>> sparse_;
+};
+
+}  // namespace tiltmap::planes
+
+namespace tiltmap::planes {
+
+// The blocks that `keep` selects, by cell, laid out row by row: positions sorted by (j, i, block
+// index), so the cells i - r .. i + r of a row are one contiguous run of positions.  row() splits
+// that run at cell i: {cells < i, cell i, cells > i}.  A dense table over the bounding box finds
+// the runs, or, when that would be much larger than the block list (a hostile snapshot), a
+// binary search.
+class KindGrid {
+ public:
+  template <class Keep>
+  KindGrid(const std::vector<Block>& blocks, Keep&& keep) {
+    for (size_t k = 0; k < blocks.size(); ++k)
+      if (keep(int(k))) order_.push_back(int(k));
+    if (order_.empty()) return;
+    min_i_ = max_i_ = blocks[order_[0]].i;
+    min_j_ = max_j_ = blocks[order_[0]].j;
+    for (int k : order_) {
+      min_i_ = std::min(min_i_, blocks[k].i); max_i_ = std::max(max_i_, blocks[k].i);
+      min_j_ = std::min(min_j_, blocks[k].j); max_j_ = std::max(max_j_, blocks[k].j);
+    }
+    const int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
+    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(order_.size()));
+    if (dense_) {
+      ni_ = int(ni);
+      start_.assign(size_t(ni * nj) + 1, 0);
+      for (int k : order_) ++start_[cell(blocks[k].i, blocks[k].j) + 1];
+      for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
+      std::vector<int> fill(start_.begin(), start_.end() - 1), sorted(order_.size());
+      for (int k : order_) sorted[size_t(fill[cell(blocks[k].i, blocks[k].j)]++)] = k;  // stable: by k in a cell
+      order_.swap(sorted);
+    } else {
+      std::stable_sort(order_.begin(), order_.end(), [&](int a, int b) {
+        return blocks[a].j != blocks[b].j ? blocks[a].j < blocks[b].j : blocks[a].i < blocks[b].i;
+      });
+      keys_.reserve(order_.size());
+      for (int k : order_) keys_.push_back({blocks[k].j, blocks[k].i});
+    }
+  }
+  const std::vector<int>& order() const { return order_; }
+  // The first position at or after cell (i, j) in (j, i) order.
+  int first_at(int64_t i, int64_t j) const {
+    if (order_.empty()) return 0;
+    if (dense_) {
+      if (j < min_j_) return 0;
+      if (j > max_j_) return int(order_.size());
+      if (i > max_i_) return j == max_j_ ? int(order_.size()) : start_[cell(min_i_, int(j) + 1)];
+      return start_[cell(int(std::max<int64_t>(i, min_i_)), int(j))];
+    }
+    const std::pair<int64_t, int64_t> key(j, i);
+    return int(std::lower_bound(keys_.begin(), keys_.end(), key,
+                                [](const std::pair<int32_t, int32_t>& a, const std::pair<int64_t, int64_t>& b) {
+                                  return a.first != b.first ? a.first < b.first : a.second < b.second;
+                                }) - keys_.begin());
+  }
+  // cut = {first of cells i - r .., first of cell i, first of cells i + 1 .., end of cell i + r} in row jj.
+  void row(int64_t jj, int64_t i, int r, int cut[4]) const {
+    cut[0] = first_at(i - r, jj);
+    cut[1] = first_at(i, jj);
+    cut[2] = first_at(i + 1, jj);
+    cut[3] = first_at(i + r + 1, jj);
+  }
+
+ private:
+  size_t cell(int i, int j) const { return size_t(j - min_j_) * size_t(ni_) + size_t(i - min_i_); }
+  std::vector<int> order_;
+  bool dense_ = true;
+  int min_i_ = 0, max_i_ = -1, min_j_ = 0, max_j_ = -1, ni_ = 0;
+  std::vector<int> start_;
+  std::vector<std::pair<int32_t, int32_t>> keys_;
+};
+
+// A set of cells: a dense bitmap over the blocks' bounding box when that is small, else a hash set.
+class CellSet {
+ public:
+  explicit CellSet(const std::vector<Block>& blocks) {
+    if (blocks.empty()) return;
+    min_i_ = max_i_ = blocks[0].i;
+    min_j_ = max_j_ = blocks[0].j;
+    for (const Block& b : blocks) {
+      min_i_ = std::min(min_i_, b.i); max_i_ = std::max(max_i_, b.i);
+      min_j_ = std::min(min_j_, b.j); max_j_ = std::max(max_j_, b.j);
+    }
+    const int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
+    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(blocks.size()));
+    if (dense_) { ni_ = ni; bits_.assign(size_t(ni * nj), 0); }
+  }
+  void insert(int64_t i, int64_t j) {
+    if (dense_) {
+      if (!inside(i, j)) return;
+      char& b = bits_[index(i, j)];
+      if (!b) { b = 1; marked_.push_back(index(i, j)); }
+    } else {
+      sparse_.insert(key(i, j));
+    }
+  }
+  bool contains(int64_t i, int64_t j) const {
+    if (dense_) return inside(i, j) && bits_[index(i, j)];
+    return sparse_.count(key(i, j)) > 0;
+  }
+  void clear() {
+    for (size_t c : marked_) bits_[c] = 0;
+    marked_.clear();
+    sparse_.clear();
+  }
+
+ private:
+  bool inside(int64_t i, int64_t j) const { return i >= min_i_ && i <= max_i_ && j >= min_j_ && j <= max_j_; }
+  size_t index(int64_t i, int64_t j) const { return size_t(j - min_j_) * size_t(ni_) + size_t(i - min_i_); }
+  static int64_t key(int64_t i, int64_t j) { return (i << 32) ^ (j & 0xffffffffLL); }
+  bool dense_ = true;
+  int min_i_ = 0, max_i_ = -1, min_j_ = 0, max_j_ = -1;
+  int64_t ni_ = 0;
+  std::vector<char> bits_;
+  std::vector<size_t> marked_;
+  std::unordered_set<int64_t> sparse_;
 };
 
 }  // namespace tiltmap::planes

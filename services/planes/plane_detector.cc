@@ -27,40 +27,150 @@ struct Candidate {
   int64_t similar = 0;  // unassigned blocks of its kind with a normal within max_angle
 };
 
-// Unassigned blocks of one kind, as columns for a fast scoring loop.
-struct Pool {
-  std::vector<int> index;
-  std::vector<float> cx, cy, cz, nx, ny, nz;
-  void clear() { index.clear(); cx.clear(); cy.clear(); cz.clear(); nx.clear(); ny.clear(); nz.clear(); }
-  void add(int k, const Eigen::Vector3d& c, const Eigen::Vector3d& n) {
-    index.push_back(k);
-    cx.push_back(float(c.x())); cy.push_back(float(c.y())); cz.push_back(float(c.z()));
-    nx.push_back(float(n.x())); ny.push_back(float(n.y())); nz.push_back(float(n.z()));
-  }
-};
+// The unassigned blocks of one kind, bucketed by normal for scoring (issue 6: score only the
+// blocks whose normal can be within max_angle).  A bucket is a cell of a K^3 grid over the unit
+// normal; it keeps its axis b, the largest angle rho of its members' normals from b (lines:
+// unoriented), and its members sorted by offset w = b.c.  For a candidate normal n at angle theta
+// from b, the bucket is skipped when theta - rho > max_angle, counted whole for the similar
+// blocks when theta + rho < max_angle, else tested block by block; and only the members whose
+// offset can be within epsilon of the plane are tested for the distance (|n' - b| R bounds how
+// far n'.c strays from b.c over the bucket, R its radius).  Margins keep the result equal to
+// testing every block with the same float arithmetic.
+class NormalIndex {
+ public:
+  static constexpr int kGrid = 16;
 
-// Blocks within epsilon of the plane whose normal is within max_angle of its normal (unoriented);
-// `inliers` may be null to only count them.
-void score(const Pool& pool, const Eigen::Vector3d& p, const Eigen::Vector3d& n, double eps,
-           double cos_max, std::vector<int>* inliers, int64_t& count, int64_t& similar) {
-  if (inliers) inliers->clear();
-  similar = 0;
-  count = 0;
-  const float px = float(p.x()), py = float(p.y()), pz = float(p.z());
-  const float qx = float(n.x()), qy = float(n.y()), qz = float(n.z());
-  const float e = float(eps), c = float(cos_max);
-  const size_t m = pool.index.size();
-  for (size_t k = 0; k < m; ++k) {
-    float dot = std::fabs(qx * pool.nx[k] + qy * pool.ny[k] + qz * pool.nz[k]);
-    if (dot < c) continue;
-    ++similar;
-    float d = std::fabs(qx * (pool.cx[k] - px) + qy * (pool.cy[k] - py) + qz * (pool.cz[k] - pz));
-    if (d <= e) {
-      ++count;
-      if (inliers) inliers->push_back(pool.index[k]);
+  void build(const std::vector<int>& members, const std::vector<Eigen::Vector3d>& centres,
+             const std::vector<Eigen::Vector3d>& normals, double max_angle, size_t nblocks) {
+    buckets_.clear();
+    const size_t m = members.size();
+    std::vector<std::pair<int, int>> keyed(m);  // (bucket key, block)
+    for (size_t q = 0; q < m; ++q) {
+      const Eigen::Vector3d& nn = normals[members[q]];
+      int key = 0;
+      for (int a = 0; a < 3; ++a) key = key * kGrid + std::clamp(int((nn[a] + 1.0) * 0.5 * kGrid), 0, kGrid - 1);
+      keyed[q] = {key, members[q]};
     }
+    std::sort(keyed.begin(), keyed.end());
+    cx_.resize(m); cy_.resize(m); cz_.resize(m); nx_.resize(m); ny_.resize(m); nz_.resize(m);
+    w_.resize(m); block_.resize(m); alive_.assign(m, 1);
+    pos_.assign(nblocks, -1);
+    std::vector<std::pair<double, int>> run;
+    for (size_t b0 = 0; b0 < m;) {
+      size_t b1 = b0;
+      while (b1 < m && keyed[b1].first == keyed[b0].first) ++b1;
+      Bucket bk;
+      Eigen::Vector3d axis = Eigen::Vector3d::Zero(), o = Eigen::Vector3d::Zero();
+      for (size_t q = b0; q < b1; ++q) {
+        axis += as_float(normals[keyed[q].second]);
+        o += as_float(centres[keyed[q].second]);
+      }
+      axis.normalize();
+      o /= double(b1 - b0);
+      double min_cos = 1, radius = 0;
+      run.clear();
+      for (size_t q = b0; q < b1; ++q) {
+        const Eigen::Vector3d c = as_float(centres[keyed[q].second]);
+        min_cos = std::min(min_cos, std::fabs(axis.dot(as_float(normals[keyed[q].second]))));
+        radius = std::max(radius, (c - o).norm());
+        run.push_back({axis.dot(c), keyed[q].second});
+      }
+      std::sort(run.begin(), run.end());
+      for (size_t q = b0; q < b1; ++q) {
+        const int k = run[q - b0].second;
+        const Eigen::Vector3f c = centres[k].cast<float>(), nn = normals[k].cast<float>();
+        cx_[q] = c.x(); cy_[q] = c.y(); cz_[q] = c.z();
+        nx_[q] = nn.x(); ny_[q] = nn.y(); nz_[q] = nn.z();
+        w_[q] = run[q - b0].first;
+        block_[q] = k;
+        pos_[k] = int(q);
+      }
+      constexpr double kMargin = 1e-5;  // rad: far above the float arithmetic's error
+      const double rho = std::acos(std::min(1.0, min_cos));
+      bk.b = axis;
+      bk.o = o;
+      bk.radius = radius;
+      bk.cos_out = max_angle + rho + kMargin >= M_PI / 2 ? -1.0 : std::cos(max_angle + rho + kMargin);
+      bk.cos_in = max_angle - rho - kMargin <= 0 ? 2.0 : std::cos(max_angle - rho - kMargin);
+      bk.begin = int(b0);
+      bk.end = int(b1);
+      bk.live = int(b1 - b0);
+      buckets_.push_back(bk);
+      b0 = b1;
+    }
+    bucket_of_.assign(m, 0);
+    for (size_t b = 0; b < buckets_.size(); ++b)
+      for (int q = buckets_[b].begin; q < buckets_[b].end; ++q) bucket_of_[q] = int(b);
   }
-}
+
+  // The block leaves the pool (no-op when it is not in this index or already gone).
+  void remove(int k) {
+    if (k < 0 || size_t(k) >= pos_.size() || pos_[k] < 0) return;
+    const int q = pos_[k];
+    if (!alive_[q]) return;
+    alive_[q] = 0;
+    --buckets_[bucket_of_[q]].live;
+  }
+
+  // Blocks within eps of the plane whose normal is within max_angle of its normal (unoriented),
+  // sorted when `inliers` is given; `similar` = blocks whose normal is within max_angle.  With
+  // `similar_only` the distance is not tested (count = 0).
+  void score(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double eps, double cos_max,
+             std::vector<int>* inliers, int64_t& count, int64_t& similar, bool similar_only = false) const {
+    if (inliers) inliers->clear();
+    similar = 0;
+    count = 0;
+    const float px = float(p.x()), py = float(p.y()), pz = float(p.z());
+    const float qx = float(n.x()), qy = float(n.y()), qz = float(n.z());
+    const float e = float(eps), c = float(cos_max);
+    const Eigen::Vector3d nq(qx, qy, qz), pq(px, py, pz);
+    for (const Bucket& bk : buckets_) {
+      if (bk.live == 0) continue;
+      const double dot = nq.dot(bk.b);
+      const double cb = std::fabs(dot);
+      if (cb < bk.cos_out) continue;  // every member's normal is too far
+      const bool whole = cb > bk.cos_in;  // every member's normal is near enough
+      if (whole) similar += bk.live;
+      if (similar_only && whole) continue;
+      int q0 = bk.begin, q1 = bk.end;
+      if (whole) {
+        // Only the members whose offset along b can put them within eps of the plane.
+        const Eigen::Vector3d n1 = dot < 0 ? Eigen::Vector3d(-nq) : nq;
+        const Eigen::Vector3d d = n1 - bk.b;
+        const double target = n1.dot(pq) - d.dot(bk.o);
+        const double slack = eps + d.norm() * bk.radius + 1e-4;
+        q0 = int(std::lower_bound(w_.begin() + bk.begin, w_.begin() + bk.end, target - slack) - w_.begin());
+        q1 = int(std::upper_bound(w_.begin() + q0, w_.begin() + bk.end, target + slack) - w_.begin());
+      }
+      for (int q = q0; q < q1; ++q) {
+        if (!alive_[q]) continue;
+        const float nd = std::fabs(qx * nx_[q] + qy * ny_[q] + qz * nz_[q]);
+        if (nd < c) continue;
+        if (!whole) ++similar;
+        if (similar_only) continue;
+        const float dist = std::fabs(qx * (cx_[q] - px) + qy * (cy_[q] - py) + qz * (cz_[q] - pz));
+        if (dist <= e) {
+          ++count;
+          if (inliers) inliers->push_back(block_[q]);
+        }
+      }
+    }
+    if (inliers) std::sort(inliers->begin(), inliers->end());
+  }
+
+ private:
+  static Eigen::Vector3d as_float(const Eigen::Vector3d& v) { return v.cast<float>().cast<double>(); }
+  struct Bucket {
+    Eigen::Vector3d b, o;
+    double radius = 0, cos_out = -1, cos_in = 2;
+    int begin = 0, end = 0, live = 0;
+  };
+  std::vector<Bucket> buckets_;
+  std::vector<float> cx_, cy_, cz_, nx_, ny_, nz_;
+  std::vector<double> w_;
+  std::vector<int> block_, pos_, bucket_of_;
+  std::vector<char> alive_;
+};
 
 // Least-squares plane through the blocks' points (vertical blocks: bottom, middle, top).
 bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members, Eigen::Vector3d& point,
@@ -101,19 +211,19 @@ bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members
 // A horizontal surface is fitted on its interior (patches whose four neighbour cells hold
 // patches of the same plane) when it has one: the MLS blends a rim's side hits into its patches.
 void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Vector3d>& normals,
-                   const std::vector<int>& all, Eigen::Vector3d& point, Eigen::Vector3d& normal) {
+                   const std::vector<int>& all, Eigen::Vector3d& point, Eigen::Vector3d& normal, CellSet& cells) {
   std::vector<int> members = all;
   if (!blocks.empty() && !all.empty() && std::fabs(normal.z()) > 0.7) {
-    std::unordered_set<int64_t> cells;
-    auto key = [](int64_t i, int64_t j) { return (i << 32) ^ (j & 0xffffffffLL); };
-    for (int k : all) cells.insert(key(blocks[k].i, blocks[k].j));
+    cells.clear();
+    for (int k : all) cells.insert(blocks[k].i, blocks[k].j);
     std::vector<int> interior;
     for (int k : all) {
       const Block& b = blocks[k];
-      if (cells.count(key(int64_t(b.i) + 1, b.j)) && cells.count(key(int64_t(b.i) - 1, b.j)) &&
-          cells.count(key(b.i, int64_t(b.j) + 1)) && cells.count(key(b.i, int64_t(b.j) - 1)))
+      if (cells.contains(int64_t(b.i) + 1, b.j) && cells.contains(int64_t(b.i) - 1, b.j) &&
+          cells.contains(b.i, int64_t(b.j) + 1) && cells.contains(b.i, int64_t(b.j) - 1))
         interior.push_back(k);
     }
+    cells.clear();
     if (interior.size() >= std::max<size_t>(10, all.size() / 3)) members = interior;
   }
   if (!fit_plane(blocks, members, point, normal)) return;
@@ -325,15 +435,40 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   for (int k = 0; k < n; ++k) usable[k] = valid_block(blocks[k]) && normals[k].squaredNorm() > 0.5;
   std::vector<Eigen::Vector3d> centres(n);
   for (int k = 0; k < n; ++k) centres[k] = blocks[k].centre();
-  CellIndex index(blocks);
+  CellSet cell_set(blocks);  // scratch for refit_trimmed and the merge
+  // The usable blocks of each kind by cell, for drawing a candidate's second and third blocks (the
+  // same order as a walk over the cells, so the same blocks are drawn).
+  struct DrawGrid {
+    KindGrid cells;
+    std::vector<int> block;
+    std::vector<float> lo, hi;
+    std::vector<Eigen::Vector3d> normal;
+  };
+  DrawGrid draw_grid[2] = {{KindGrid(blocks, [&](int k) { return usable[k] && !blocks[k].vertical; }), {}, {}, {}, {}},
+                           {KindGrid(blocks, [&](int k) { return usable[k] && blocks[k].vertical; }), {}, {}, {}, {}}};
+  for (DrawGrid& g : draw_grid) {
+    g.block = g.cells.order();
+    for (int k : g.block) {
+      g.lo.push_back(blocks[k].z - blocks[k].height);
+      g.hi.push_back(blocks[k].z);
+      g.normal.push_back(normals[k]);
+    }
+  }
 
-  Pool pools[2];  // [0] horizontal patches, [1] vertical blocks
+  NormalIndex pools[2];  // the unassigned usable blocks: [0] horizontal patches, [1] vertical blocks
+  {
+    std::vector<int> kind[2];
+    for (int k = 0; k < n; ++k)
+      if (usable[k]) kind[blocks[k].vertical ? 1 : 0].push_back(k);
+    for (int v = 0; v < 2; ++v) pools[v].build(kind[v], centres, normals, opt.max_angle_rad, size_t(n));
+  }
   std::vector<int> open;  // unassigned usable blocks, for drawing the first block
+  // Blocks assigned since the last rebuild leave the pools; `open` is made again.
   auto rebuild = [&]() {
-    pools[0].clear(); pools[1].clear(); open.clear();
+    open.clear();
     for (int k = 0; k < n; ++k) {
-      if (assigned[k] || !usable[k]) continue;
-      pools[blocks[k].vertical ? 1 : 0].add(k, centres[k], normals[k]);
+      if (!usable[k]) continue;
+      if (assigned[k]) { pools[blocks[k].vertical ? 1 : 0].remove(k); continue; }
       open.push_back(k);
     }
   };
@@ -355,14 +490,20 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     const Block& a = blocks[b0];
     const Eigen::Vector3d& n0 = normals[b0];
     near.clear();
-    index.for_each_near(a.i, a.j, r, [&](int o, int, int) {
-      if (o == b0 || assigned[o] || !usable[o]) return;
-      const Block& b = blocks[o];
-      if (b.vertical != a.vertical) return;
-      if (b.z - b.height > a.z + reach || a.z - a.height > b.z + reach) return;
-      if (std::fabs(normals[o].dot(n0)) < cos_max) return;
-      near.push_back(o);
-    });
+    const DrawGrid& g = draw_grid[a.vertical ? 1 : 0];
+    const double a_top = double(a.z) + reach;
+    const float a_lo = a.z - a.height;
+    for (int dj = -r; dj <= r; ++dj) {
+      int cut[4];
+      g.cells.row(int64_t(a.j) + dj, a.i, r, cut);
+      for (int q = cut[0]; q < cut[3]; ++q) {
+        const int o = g.block[size_t(q)];
+        if (o == b0 || assigned[o]) continue;
+        if (double(g.lo[size_t(q)]) > a_top || double(a_lo) > double(g.hi[size_t(q)]) + reach) continue;
+        if (std::fabs(g.normal[size_t(q)].dot(n0)) < cos_max) continue;
+        near.push_back(o);
+      }
+    }
     if (near.size() < 2) return false;
     size_t s1 = uniform(near.size());
     size_t s2 = uniform(near.size() - 1);
@@ -377,7 +518,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     c.normal = (n0 + n1 + n2).normalized();
     for (int b : {b0, b1, b2})
       if (std::fabs(c.normal.dot(centres[b] - c.point)) > eps) return false;  // not one plane
-    score(pools[c.vertical ? 1 : 0], c.point, c.normal, eps, cos_max, nullptr, c.count, c.similar);
+    pools[c.vertical ? 1 : 0].score(c.point, c.normal, eps, cos_max, nullptr, c.count, c.similar);
     ++result.candidates;
     live.push_back(std::move(c));
     return true;
@@ -421,12 +562,12 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     plane.point = c.point;
     std::vector<int> members;
     int64_t count = 0, similar = 0;
-    score(pools[c.vertical ? 1 : 0], c.point, c.normal, eps, cos_max, &members, count, similar);
+    pools[c.vertical ? 1 : 0].score(c.point, c.normal, eps, cos_max, &members, count, similar);
     for (int pass = 0; pass < 2; ++pass) {
       Eigen::Vector3d p = plane.point, nn = plane.normal;
       if (!fit_plane(blocks, members, p, nn)) break;
       std::vector<int> again;
-      score(pools[c.vertical ? 1 : 0], p, nn, eps, cos_max, &again, count, similar);
+      pools[c.vertical ? 1 : 0].score(p, nn, eps, cos_max, &again, count, similar);
       if (int(again.size()) < tau) break;
       plane.point = p;
       plane.normal = nn;
@@ -442,7 +583,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     }
     if (opt.split_components) members = largest_component(blocks, members, r);
     if (int(members.size()) < tau) continue;  // a candidate that falls apart is not a plane
-    refit_trimmed(blocks, normals, members, plane.point, plane.normal);
+    refit_trimmed(blocks, normals, members, plane.point, plane.normal, cell_set);
     std::sort(members.begin(), members.end());
     plane.inliers = members;
     for (int k : members) assigned[k] = 1;
@@ -451,9 +592,31 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     // Candidates that shared blocks with the accepted plane are gone (eRANSAC).
     // The others lose the accepted blocks from their similar-normal count.
     const std::vector<int>& taken = result.planes.back().inliers;
+    // Quick tests first: the cone of the taken blocks' normals (a candidate whose normal is
+    // farther than max_angle from all of them neither shares a block nor loses a similar one) and
+    // the box of their centres (a candidate whose slab misses it shares no block).
+    const Eigen::Vector3d axis = result.planes.back().normal;
+    double cone_cos = 1;
+    Eigen::Vector3d box_lo = Eigen::Vector3d::Constant(INFINITY), box_hi = -box_lo;
+    for (int k : taken) {
+      cone_cos = std::min(cone_cos, std::fabs(axis.dot(normals[k])));
+      box_lo = box_lo.cwiseMin(centres[k]);
+      box_hi = box_hi.cwiseMax(centres[k]);
+    }
+    const double reach_angle = opt.max_angle_rad + std::acos(std::min(1.0, cone_cos)) + 1e-6;
+    const double cos_reach = reach_angle >= M_PI / 2 ? -1.0 : std::cos(reach_angle);
+    const Eigen::Vector3d box_mid = 0.5 * (box_lo + box_hi), box_half = 0.5 * (box_hi - box_lo);
     live.erase(std::remove_if(live.begin(), live.end(), [&](Candidate& o) {
                  if (o.vertical != result.planes.back().vertical_blocks) return false;
+                 if (std::fabs(o.normal.dot(axis)) < cos_reach) return false;
+                 const bool may_share = std::fabs(o.normal.dot(box_mid - o.point)) <=
+                                        eps + 1e-9 + o.normal.cwiseAbs().dot(box_half);
                  int64_t similar_taken = 0;
+                 if (!may_share) {
+                   for (int k : taken) similar_taken += std::fabs(o.normal.dot(normals[k])) >= cos_max;
+                   o.similar -= similar_taken;
+                   return false;
+                 }
                  for (int k : taken) {
                    if (std::fabs(o.normal.dot(normals[k])) < cos_max) continue;
                    if (std::fabs(o.normal.dot(centres[k] - o.point)) <= eps) return true;
@@ -471,16 +634,16 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   // planes become one; so do parallel ones within merge_distance whose blocks lie side by side.
   const double cos_merge = std::cos(opt.max_angle_rad / 3);
   auto side_by_side = [&](const Plane& a, const Plane& b) {
-    std::unordered_set<int64_t> cells;
-    auto key = [](int64_t i, int64_t j) { return (i << 32) ^ (j & 0xffffffffLL); };
-    for (int k : a.inliers) cells.insert(key(blocks[k].i, blocks[k].j));
+    cell_set.clear();
+    for (int k : a.inliers) cell_set.insert(blocks[k].i, blocks[k].j);
     size_t near_count = 0;
     for (int k : b.inliers) {
       bool hit = false;
       for (int dj = -2; dj <= 2 && !hit; ++dj)
-        for (int di = -2; di <= 2 && !hit; ++di) hit = cells.count(key(int64_t(blocks[k].i) + di, int64_t(blocks[k].j) + dj)) > 0;
+        for (int di = -2; di <= 2 && !hit; ++di) hit = cell_set.contains(int64_t(blocks[k].i) + di, int64_t(blocks[k].j) + dj);
       near_count += hit;
     }
+    cell_set.clear();
     return near_count * 2 >= b.inliers.size();
   };
   for (bool merged = true; merged;) {
@@ -497,7 +660,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         pa.inliers.insert(pa.inliers.end(), pb.inliers.begin(), pb.inliers.end());
         std::sort(pa.inliers.begin(), pa.inliers.end());
         if (pb.inliers.size() > pa.inliers.size() / 2 && !pb.vertical_blocks) pa.vertical_blocks = false;
-        refit_trimmed(blocks, normals, pa.inliers, pa.point, pa.normal);
+        refit_trimmed(blocks, normals, pa.inliers, pa.point, pa.normal, cell_set);
         result.planes.erase(result.planes.begin() + long(b));
         merged = true;
       }
