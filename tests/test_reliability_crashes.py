@@ -76,6 +76,9 @@ def test_sigkill_each_service_mid_sweep(bus, tmp_path):
                                 f"(last status {s.statuses(rid)[-1:] and vars_of(s.statuses(rid)[-1])})")
             elif final.state == sweep_status_t.FAILED and not final.message.strip():
                 findings.append(f"{name} killed mid-sweep: FAILED without a message")
+            if name == "sync":  # the restarted sync reports the request its predecessor lost
+                assert final is not None and final.state == sweep_status_t.FAILED, final and vars_of(final)
+                assert final.message.startswith("sync restarted mid-sweep"), final.message
             # everything ready again before the next case
             t_end = time.monotonic() + 15
             while time.monotonic() < t_end and any(r["state"] not in ("ready", "failed", "disabled")

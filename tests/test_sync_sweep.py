@@ -217,3 +217,37 @@ def test_tiltmap_sweep_command_exit_codes(bus):
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 1, r.stderr
     assert "no PTU_STATE" in r.stderr
+
+
+def test_sync_killed_mid_sweep_reports_the_lost_request_when_restarted(bus, tmp_path):
+    """The request under way lives in sync.sweep_state_file: a sync killed mid-sweep and started
+    again (as the supervisor does) says FAILED for it, with why, instead of leaving its client
+    waiting for a DONE that will never come."""
+    import signal
+    state = tmp_path / "sync-sweep.state"
+    lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
+    p = spawn_sync(bus, f'sync.sweep_state_file="{state}"')
+    wait_ready(bus, lis, p)
+    dev = FakeDevices(bus)
+    try:
+        time.sleep(0.3)
+        request(bus, 44, [0.0])
+        lis.wait_for("SWEEP_STATUS", lambda m: m.request_id == 44 and m.state == sweep_status_t.SWEEPING
+                     and m.scans >= 3, 15)
+        assert state.read_text().split()[0] == "44"
+        p.send_signal(signal.SIGKILL)
+        p.wait(5)
+        n_hb = len(lis.messages["HEARTBEAT"])
+        p2 = spawn_sync(bus, f'sync.sweep_state_file="{state}"', name="sync2")
+        s = lis.wait_for("SWEEP_STATUS", lambda m: m.request_id == 44 and m.state == sweep_status_t.FAILED, 10)
+        assert s.message.startswith("sync restarted mid-sweep") and "request 44" in s.message, s.message
+        assert not state.exists()
+        # the new sync serves the next request, and a finished one leaves no state behind
+        lis.wait_for("HEARTBEAT", lambda m: m.name == "sync" and lis.messages["HEARTBEAT"].index(m) >= n_hb, 10)
+        request(bus, 45, [0.0])
+        done = final_status(lis, 45, 30)
+        assert done.state == sweep_status_t.DONE, done.message
+        assert not state.exists()
+        assert p2.poll() is None
+    finally:
+        dev.close()

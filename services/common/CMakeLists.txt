@@ -1,6 +1,7 @@
 # Code every C++ service shares: config (TOML + command line), the LCM bus, heartbeats, logging,
-# zlib helpers, the service loop.
+# zlib helpers, the service loop, atomic file writes.
 add_library(tiltmap_common STATIC
+  atomic_file.cc
   config.cc
   heartbeat.cc
   log.cc

@@ -31,7 +31,6 @@ T get(const uint8_t* p) {
   return static_cast<T>(v);
 }
 
-std::string errno_text() { return std::strerror(errno); }
 
 }  // namespace
 
@@ -82,39 +81,6 @@ tiltmap_lcm::mls_block_list_t decode_checkpoint(const uint8_t* data, size_t n, C
   if (body.decode(raw.data(), 0, static_cast<int>(raw.size())) != static_cast<int>(raw.size()))
     throw CheckpointError("body does not decode as mls_block_list_t");
   return body;
-}
-
-void write_file_atomically(const std::string& path, const std::vector<uint8_t>& bytes) {
-  const std::string tmp = path + ".tmp";
-  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) throw CheckpointError("cannot create " + tmp + ": " + errno_text());
-  size_t done = 0;
-  while (done < bytes.size()) {
-    ssize_t w = ::write(fd, bytes.data() + done, bytes.size() - done);
-    if (w < 0) {
-      if (errno == EINTR) continue;
-      std::string why = errno_text();
-      ::close(fd);
-      ::unlink(tmp.c_str());
-      throw CheckpointError("cannot write " + tmp + ": " + why);
-    }
-    done += static_cast<size_t>(w);
-  }
-  if (::fsync(fd) != 0 || ::close(fd) != 0) {
-    ::unlink(tmp.c_str());
-    throw CheckpointError("cannot sync " + tmp + ": " + errno_text());
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    ::unlink(tmp.c_str());
-    throw CheckpointError("cannot rename " + tmp + ": " + errno_text());
-  }
-  std::string dir = fs::path(path).parent_path().string();
-  if (dir.empty()) dir = ".";
-  int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    ::fsync(dfd);
-    ::close(dfd);
-  }
 }
 
 tiltmap_lcm::mls_block_list_t read_checkpoint(const std::string& path, CheckpointMeta& meta) {

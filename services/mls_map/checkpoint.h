@@ -13,6 +13,7 @@
 //  40  int64    sweep id of the last sweep in the map (-1 none)
 //  48  payload  zlib(mls_block_list_t encoded)
 #pragma once
+#include "tiltmap/atomic_file.h"
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -38,8 +39,7 @@ std::vector<uint8_t> encode_checkpoint(const tiltmap_lcm::mls_block_list_t& body
 // Throws CheckpointError naming what is wrong (magic, version, truncated, CRC, body).
 tiltmap_lcm::mls_block_list_t decode_checkpoint(const uint8_t* data, size_t n, CheckpointMeta& meta);
 
-// Writes `bytes` to `path` atomically: path.tmp, fsync, rename, fsync of the directory.
-void write_file_atomically(const std::string& path, const std::vector<uint8_t>& bytes);
+using tiltmap::write_file_atomically;  // tiltmap/atomic_file.h (throws AtomicFileError)
 tiltmap_lcm::mls_block_list_t read_checkpoint(const std::string& path, CheckpointMeta& meta);
 
 class CheckpointDir {

@@ -14,6 +14,7 @@ int main(int argc, char** argv) {
     tiltmap::Service svc("sync", config);
     tiltmap::sync::Synchronizer sync(svc, options);
     sync.subscribe();
+    sync.report_lost_sweep();
     svc.heartbeat().set_detail("algorithm " + std::to_string(static_cast<int>(options.converter.algorithm)));
     return svc.run([&](int64_t now) { sync.on_tick(now); }, 20);
   } catch (const std::exception& e) {

@@ -2,13 +2,18 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cctype>
 #include <cmath>
+#include <cstdio>
+#include <fstream>
 #include <sstream>
 
 #include <unistd.h>
 
 #include <tiltmap_lcm/point_cloud_t.hpp>
 #include <tiltmap_lcm/sweep_status_t.hpp>
+
+#include "tiltmap/atomic_file.h"
 
 namespace tiltmap::sync {
 namespace {
@@ -60,6 +65,7 @@ SyncOptions SyncOptions::from_config(const Config& c) {
   o.state_timeout_s = c.get_double("sync.state_timeout_s", 2.0);
   o.laser_timeout_s = c.get_double("sync.laser_timeout_s", 1.5);
   o.start_timeout_s = c.get_double("sync.start_timeout_s", 3.0);
+  o.sweep_state_file = c.get_string("sync.sweep_state_file", "");
   for (const char* name : {"LASER_SCAN", "PTU_MOTION", "PTU_STATE", "PTU_COMMAND", "ROBOT_POSE",
                            "SWEEP_REQUEST", "SWEEP_STATUS", "POINTS", "ERRORS"}) {
     std::string key = name;
@@ -424,6 +430,63 @@ void Synchronizer::publish_status(int8_t state, const std::string& message) {
   s.progress = progress_;
   s.scans = request_scans_;
   s.message = message;
+  svc_.lcm().publish(opt_.ch("SWEEP_STATUS"), &s);
+  remember_sweep(state == sweep_status_t::DONE || state == sweep_status_t::FAILED);
+}
+
+// The state file holds one line, "request_id sweep_id sender", while a request is under way; it is
+// written once per request and pan (not per scan: no I/O in the scan path) and removed at its end.
+void Synchronizer::remember_sweep(bool ended) {
+  if (opt_.sweep_state_file.empty()) return;
+  if (ended) {
+    std::remove(opt_.sweep_state_file.c_str());
+    remembered_request_ = -1;
+    remembered_sweep_ = -1;
+    return;
+  }
+  if (remembered_request_ == request_.request_id && remembered_sweep_ == sweep_id_) return;
+  std::string sender = request_.sender.substr(0, 64);
+  for (char& ch : sender)
+    if (!std::isgraph(static_cast<unsigned char>(ch))) ch = '_';
+  const std::string line = std::to_string(request_.request_id) + " " + std::to_string(sweep_id_) + " " +
+                           (sender.empty() ? "-" : sender) + "\n";
+  try {
+    write_file_atomically(opt_.sweep_state_file, std::vector<uint8_t>(line.begin(), line.end()));
+    remembered_request_ = request_.request_id;
+    remembered_sweep_ = sweep_id_;
+  } catch (const std::exception& e) {
+    log_once("sweep_state_file", std::string("cannot write the sweep state file: ") + e.what());
+    svc_.heartbeat().count("sweep_state_write_errors");
+  }
+}
+
+void Synchronizer::report_lost_sweep() {
+  if (opt_.sweep_state_file.empty()) return;
+  std::ifstream in(opt_.sweep_state_file);
+  if (!in) return;
+  long long request_id = 0, sweep_id = -1;
+  std::string sender;
+  const bool ok = static_cast<bool>(in >> request_id >> sweep_id >> sender);
+  in.close();
+  std::remove(opt_.sweep_state_file.c_str());
+  if (!ok) {
+    log_warn("sweep state file " + opt_.sweep_state_file + " unreadable: removed");
+    return;
+  }
+  const std::string why = "sync restarted mid-sweep: request " + std::to_string(request_id) + " from '" + sender +
+                          "' (sweep " + std::to_string(sweep_id) + ") was lost; request it again";
+  log_warn(why);
+  svc_.heartbeat().count("sweeps_lost_to_restart");
+  sweep_status_t s;
+  s.utime = wall_utime();
+  s.request_id = request_id;
+  s.sweep_id = sweep_id;
+  s.state = sweep_status_t::FAILED;
+  s.pan_index = 0;
+  s.npans = 0;
+  s.progress = 0;
+  s.scans = 0;
+  s.message = why;
   svc_.lcm().publish(opt_.ch("SWEEP_STATUS"), &s);
 }
 

@@ -37,6 +37,9 @@ struct SyncOptions {
   double goto_speed = 30 * M_PI / 180;                                  // rad/s
   double position_tolerance = 0.2 * M_PI / 180;                         // rad
   double goto_timeout_s = 30, state_timeout_s = 2, laser_timeout_s = 1.5, start_timeout_s = 3;
+  // The request under way is written here (empty: nowhere), so that a sync killed mid-sweep and
+  // restarted can say FAILED for it instead of leaving its client waiting.
+  std::string sweep_state_file;
   std::map<std::string, std::string> channels;
   static SyncOptions from_config(const Config& c);
   const std::string& ch(const std::string& name) const { return channels.at(name); }
@@ -46,6 +49,8 @@ class Synchronizer {
  public:
   Synchronizer(Service& svc, const SyncOptions& opt);
   void subscribe();
+  // After a restart: FAILED, with the reason, for the request a previous run left under way.
+  void report_lost_sweep();
   void on_tick(int64_t wall_now);
 
   // Handlers (public for the tests that drive the class without a bus).
@@ -58,6 +63,8 @@ class Synchronizer {
   void on_sweep_request(const tiltmap_lcm::sweep_request_t& m);
 
  private:
+  void remember_sweep(bool ended);
+  int64_t remembered_request_ = -1, remembered_sweep_ = -1;
   struct QueuedScan {
     tiltmap_lcm::laser_scan_t msg;
     int64_t end_utime;

@@ -57,39 +57,56 @@ def listen_outputs(url: str) -> Listener:
 
 def run_sweeps(listener: Listener, publish, sweeps: int, pan_deg: float, tilt_init_deg: float,
                tilt_end_deg: float, tilt_inc_deg: float, timeout_s: float = 120.0) -> list[sweep_status_t]:
-    """Sends one SWEEP_REQUEST per sweep and follows SWEEP_STATUS with a progress bar."""
+    """Sends one SWEEP_REQUEST per sweep and follows SWEEP_STATUS with a progress bar.  A sweep that
+    sync lost to a restart (the supervisor brought it back mid-sweep) is requested once more."""
     done = []
     for k in range(sweeps):
-        req = sweep_request_t()
-        req.utime = int(time.time() * 1e6)
-        req.request_id = next(_request_ids)
-        req.sender = "tiltmap-run"
-        req.pans_rad = [math.radians(pan_deg)]
-        req.npans = 1
-        req.tilt_init_rad = math.radians(tilt_init_deg)
-        req.tilt_end_rad = math.radians(tilt_end_deg)
-        req.tilt_inc_rad = math.radians(tilt_inc_deg)
-        seen = len(listener.messages["SWEEP_STATUS"])
-        publish("SWEEP_REQUEST", req)
-        deadline = time.monotonic() + timeout_s
-        final = None
-        while time.monotonic() < deadline:
-            with listener.cond:
-                listener.cond.wait(0.2)
-                mine = [s for s in listener.messages["SWEEP_STATUS"][seen:] if s.request_id == req.request_id]
-            if mine and mine[-1] is not final:
-                last = final = mine[-1]
-                progress_bar(last.progress, f"sweep {k + 1}/{sweeps}: {last.scans} scans")
-                if last.state in (sweep_status_t.DONE, sweep_status_t.FAILED):
-                    break
-        sys.stderr.write("\n")
-        if final is None or final.state not in (sweep_status_t.DONE, sweep_status_t.FAILED):
-            raise RunError(f"sweep {k + 1}: no DONE/FAILED on SWEEP_STATUS within {timeout_s:.0f} s "
-                           "(is sync running? see the service logs)")
+        for attempt in (1, 2):
+            final = _one_sweep(listener, publish, f"sweep {k + 1}/{sweeps}", pan_deg, tilt_init_deg,
+                               tilt_end_deg, tilt_inc_deg, timeout_s)
+            if final.state == sweep_status_t.FAILED and final.message.startswith(SYNC_RESTARTED) and attempt == 1:
+                sys.stderr.write(f"sweep {k + 1}: {final.message}: requesting it again\n")
+                continue
+            break
         if final.state == sweep_status_t.FAILED:
             raise RunError(f"sweep {k + 1} failed: {final.message}")
         done.append(final)
     return done
+
+
+# How sync's SWEEP_STATUS FAILED begins when a restart lost the request (services/sync).
+SYNC_RESTARTED = "sync restarted mid-sweep"
+
+
+def _one_sweep(listener: Listener, publish, label: str, pan_deg: float, tilt_init_deg: float,
+               tilt_end_deg: float, tilt_inc_deg: float, timeout_s: float) -> sweep_status_t:
+    req = sweep_request_t()
+    req.utime = int(time.time() * 1e6)
+    req.request_id = next(_request_ids)
+    req.sender = "tiltmap-run"
+    req.pans_rad = [math.radians(pan_deg)]
+    req.npans = 1
+    req.tilt_init_rad = math.radians(tilt_init_deg)
+    req.tilt_end_rad = math.radians(tilt_end_deg)
+    req.tilt_inc_rad = math.radians(tilt_inc_deg)
+    seen = len(listener.messages["SWEEP_STATUS"])
+    publish("SWEEP_REQUEST", req)
+    deadline = time.monotonic() + timeout_s
+    final = None
+    while time.monotonic() < deadline:
+        with listener.cond:
+            listener.cond.wait(0.2)
+            mine = [s for s in listener.messages["SWEEP_STATUS"][seen:] if s.request_id == req.request_id]
+        if mine and mine[-1] is not final:
+            final = mine[-1]
+            progress_bar(final.progress, f"{label}: {final.scans} scans")
+            if final.state in (sweep_status_t.DONE, sweep_status_t.FAILED):
+                break
+    sys.stderr.write("\n")
+    if final is None or final.state not in (sweep_status_t.DONE, sweep_status_t.FAILED):
+        raise RunError(f"{label}: no DONE/FAILED on SWEEP_STATUS within {timeout_s:.0f} s "
+                       "(is sync running? see the service logs)")
+    return final
 
 
 def collect_outputs(listener: Listener, publish, timeout_s: float = 60.0) -> Collected:
