@@ -10,6 +10,7 @@
 #include <iostream>
 #include <sstream>
 #include <string>
+#include <ctime>
 
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Shape_detection/Efficient_RANSAC.h>
@@ -31,6 +32,14 @@ using EfficientRansac = CGAL::Shape_detection::Efficient_RANSAC<Traits>;
 using CgalPlane = CGAL::Shape_detection::Plane<Traits>;
 
 double ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
+
+// This thread's CPU time (ms): on a shared machine (other builds, a VM's stolen time) the wall
+// clock says more about the neighbours than about the code; both are reported.
+double cpu_ms() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return double(t.tv_sec) * 1e3 + double(t.tv_nsec) / 1e6;
+}
 
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
@@ -55,7 +64,7 @@ std::string plane_json(int id, const Eigen::Vector3d& point, const Eigen::Vector
 }
 
 struct Run {
-  double ms_median = 0, ms_min = 0, normals_ms = 0;
+  double ms_median = 0, ms_min = 0, normals_ms = 0, cpu_ms = 0;
   int64_t candidates = 0, draws = 0, fans = 0;
   double ransac_ms = 0;
   std::string planes = "[]";
@@ -63,11 +72,13 @@ struct Run {
 
 Run run_ours(const std::vector<tp::Block>& blocks, const tp::PlaneOptions& opt, int repeat) {
   Run run;
-  std::vector<double> total, normals, ransac;
+  std::vector<double> total, normals, ransac, cpu;
   tp::PlaneResult r;
   for (int k = 0; k < repeat; ++k) {
     auto t0 = Clock::now();
+    const double c0 = cpu_ms();
     r = tp::detect_planes(blocks, opt);
+    cpu.push_back(cpu_ms() - c0);
     total.push_back(ms(t0, Clock::now()));
     normals.push_back(r.normals_ms);
     ransac.push_back(r.ransac_ms);
@@ -76,6 +87,7 @@ Run run_ours(const std::vector<tp::Block>& blocks, const tp::PlaneOptions& opt, 
   run.ms_min = *std::min_element(total.begin(), total.end());
   run.normals_ms = median(normals);
   run.ransac_ms = median(ransac);
+  run.cpu_ms = median(cpu);
   run.candidates = r.candidates;
   run.draws = r.draws;
   run.fans = r.fans_refused;
@@ -104,16 +116,18 @@ Run run_cgal(const std::vector<tp::Block>& blocks, const std::vector<Eigen::Vect
   params.epsilon = opt.epsilon_m;
   params.cluster_epsilon = 2.0 * opt.cell_size_m;  // blocks are one cell apart
   params.normal_threshold = std::cos(opt.max_angle_rad);
-  std::vector<double> times;
+  std::vector<double> times, cpu;
   std::string planes;
   for (int k = 0; k < repeat; ++k) {
     PwnVector input = points;
     auto t0 = Clock::now();
+    const double c0 = cpu_ms();
     EfficientRansac ransac;
     ransac.set_input(input);
     ransac.add_shape_factory<CgalPlane>();
     ransac.preprocess();
     ransac.detect(params);
+    cpu.push_back(cpu_ms() - c0);
     times.push_back(ms(t0, Clock::now()));
     std::ostringstream o;
     int id = 0;
@@ -139,6 +153,7 @@ Run run_cgal(const std::vector<tp::Block>& blocks, const std::vector<Eigen::Vect
   }
   run.ms_median = median(times);
   run.ms_min = *std::min_element(times.begin(), times.end());
+  run.cpu_ms = median(cpu);
   run.planes = planes;
   return run;
 }
@@ -155,10 +170,12 @@ int main(int argc, char** argv) {
     if (input.body.cell_size_m > 0) opt.cell_size_m = input.body.cell_size_m;
 
     std::vector<Eigen::Vector3d> normals;
-    std::vector<double> normal_times;
+    std::vector<double> normal_times, normal_cpu;
     for (int k = 0; k < repeat; ++k) {
       auto t0 = Clock::now();
+      const double c0 = cpu_ms();
       normals = tp::block_normals(blocks, opt);
+      normal_cpu.push_back(cpu_ms() - c0);
       normal_times.push_back(ms(t0, Clock::now()));
     }
     // --methods similar,original,cgal (the default: all three); e.g. `--methods similar` to profile one.
@@ -170,11 +187,12 @@ int main(int argc, char** argv) {
     original_opt.similar_normal_test = false;
     if (wanted("original")) original = run_ours(blocks, original_opt, std::max(1, repeat / 3));
     if (wanted("cgal")) cgal = run_cgal(blocks, normals, opt, repeat);
-    std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f,\n", input.body.nblocks, median(normal_times));
+    std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f, \"normals_cpu_ms\": %.4f,\n", input.body.nblocks,
+                median(normal_times), median(normal_cpu));
     for (auto [name, r] : {std::pair<const char*, Run*>{"similar", &similar}, {"original", &original}, {"cgal", &cgal}})
-      std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"normals_ms\": %.4f, \"ransac_ms\": %.4f, \"candidates\": %lld, "
+      std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"cpu_ms\": %.4f, \"normals_ms\": %.4f, \"ransac_ms\": %.4f, \"candidates\": %lld, "
                   "\"draws\": %lld, \"fans_refused\": %lld, \"planes\": %s},\n",
-                  name, r->ms_median, r->ms_min, r->normals_ms, r->ransac_ms, static_cast<long long>(r->candidates),
+                  name, r->ms_median, r->ms_min, r->cpu_ms, r->normals_ms, r->ransac_ms, static_cast<long long>(r->candidates),
                   static_cast<long long>(r->draws), static_cast<long long>(r->fans), r->planes.c_str());
     std::printf(" \"repeat\": %d}\n", repeat);
     return 0;

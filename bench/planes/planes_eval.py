@@ -80,6 +80,14 @@ def report(scene: Scene, snap_path: Path, blocks: dict, source: str, suffix: str
     # normals' time added to both sides.
     print(f"planes.speedup_vs_cgal{s}: {res['cgal']['ms'] / ransac_ours:.1f} x")
     print(f"planes.speedup_vs_cgal_with_normals{s}: {(res['cgal']['ms'] + res['normals_ms']) / ours:.1f} x")
+    # The same on this thread's CPU time: on a shared machine (other builds, a VM's stolen time)
+    # the wall clock measures the neighbours as much as the code.
+    if "cpu_ms" in res["similar"]:
+        ours_cpu, normals_cpu, cgal_cpu = res["similar"]["cpu_ms"], res["normals_cpu_ms"], res["cgal"]["cpu_ms"]
+        print(f"planes.cpu_ms_per_snapshot{s}: {ours_cpu:.2f} ms")
+        print(f"planes.cpu_normals_ms{s}: {normals_cpu:.2f} ms")
+        print(f"planes.cgal_cpu_ms{s}: {cgal_cpu:.2f} ms")
+        print(f"planes.cpu_speedup_vs_cgal{s}: {cgal_cpu / max(1e-3, ours_cpu - normals_cpu):.1f} x")
     for k in ("similar", "original", "cgal"):
         j = judged[k]
         print(f"planes.{k}_true_found{s}: {len(j['found'])} of {major}")

@@ -44,14 +44,20 @@ class NormalIndex {
              const std::vector<Eigen::Vector3d>& normals, double max_angle, size_t nblocks) {
     buckets_.clear();
     const size_t m = members.size();
-    std::vector<std::pair<int, int>> keyed(m);  // (bucket key, block)
-    for (size_t q = 0; q < m; ++q) {
-      const Eigen::Vector3d& nn = normals[members[q]];
-      int key = 0;
-      for (int a = 0; a < 3; ++a) key = key * kGrid + std::clamp(int((nn[a] + 1.0) * 0.5 * kGrid), 0, kGrid - 1);
-      keyed[q] = {key, members[q]};
+    // (bucket key, block), by key then block: a counting sort over the K^3 keys.
+    std::vector<std::pair<int, int>> keyed(m);
+    {
+      std::vector<int> key_of(m), start(kGrid * kGrid * kGrid + 1, 0);
+      for (size_t q = 0; q < m; ++q) {
+        const Eigen::Vector3d& nn = normals[members[q]];
+        int key = 0;
+        for (int a = 0; a < 3; ++a) key = key * kGrid + std::clamp(int((nn[a] + 1.0) * 0.5 * kGrid), 0, kGrid - 1);
+        key_of[q] = key;
+        ++start[size_t(key) + 1];
+      }
+      for (size_t c = 1; c < start.size(); ++c) start[c] += start[c - 1];
+      for (size_t q = 0; q < m; ++q) keyed[size_t(start[size_t(key_of[q])]++)] = {key_of[q], members[q]};  // members ascend
     }
-    std::sort(keyed.begin(), keyed.end());
     cx_.resize(m); cy_.resize(m); cz_.resize(m); nx_.resize(m); ny_.resize(m); nz_.resize(m);
     w_.resize(m); block_.resize(m); alive_.assign(m, 1);
     pos_.assign(nblocks, -1);
@@ -113,13 +119,11 @@ class NormalIndex {
   }
 
   // Blocks within eps of the plane whose normal is within max_angle of its normal (unoriented),
-  // sorted when `inliers` is given; `similar` = blocks whose normal is within max_angle.  With
-  // `similar_only` the distance is not tested (count = 0).
+  // sorted when `inliers` is given; `similar` = blocks whose normal is within max_angle. 
   void score(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double eps, double cos_max,
-             std::vector<int>* inliers, int64_t& count, int64_t& similar, bool similar_only = false) const {
+             std::vector<int>* inliers, int64_t& count, int64_t& similar) const {
     if (inliers) inliers->clear();
-    similar = 0;
-    count = 0;
+    int64_t n_similar = 0, n_count = 0;
     const float px = float(p.x()), py = float(p.y()), pz = float(p.z());
     const float qx = float(n.x()), qy = float(n.y()), qz = float(n.z());
     const float e = float(eps), c = float(cos_max);
@@ -130,8 +134,7 @@ class NormalIndex {
       const double cb = std::fabs(dot);
       if (cb < bk.cos_out) continue;  // every member's normal is too far
       const bool whole = cb > bk.cos_in;  // every member's normal is near enough
-      if (whole) similar += bk.live;
-      if (similar_only && whole) continue;
+      if (whole) n_similar += bk.live;
       int q0 = bk.begin, q1 = bk.end;
       if (whole) {
         // Only the members whose offset along b can put them within eps of the plane.
@@ -142,20 +145,49 @@ class NormalIndex {
         q0 = int(std::lower_bound(w_.begin() + bk.begin, w_.begin() + bk.end, target - slack) - w_.begin());
         q1 = int(std::upper_bound(w_.begin() + q0, w_.begin() + bk.end, target + slack) - w_.begin());
       }
-      for (int q = q0; q < q1; ++q) {
-        if (!alive_[q]) continue;
-        const float nd = std::fabs(qx * nx_[q] + qy * ny_[q] + qz * nz_[q]);
-        if (nd < c) continue;
-        if (!whole) ++similar;
-        if (similar_only) continue;
-        const float dist = std::fabs(qx * (cx_[q] - px) + qy * (cy_[q] - py) + qz * (cz_[q] - pz));
-        if (dist <= e) {
-          ++count;
-          if (inliers) inliers->push_back(block_[q]);
+      if (inliers) {
+        for (int q = q0; q < q1; ++q) {
+          if (!alive_[q]) continue;
+          const float nd = std::fabs(qx * nx_[q] + qy * ny_[q] + qz * nz_[q]);
+          if (nd < c) continue;
+          if (!whole) ++n_similar;
+          const float dist = std::fabs(qx * (cx_[q] - px) + qy * (cy_[q] - py) + qz * (cz_[q] - pz));
+          if (dist <= e) {
+            ++n_count;
+            inliers->push_back(block_[size_t(q)]);
+          }
         }
+        continue;
+      }
+      // Counting only: no branches (the tests' outcomes are unpredictable), so it vectorises.
+      const float *cx = cx_.data(), *cy = cy_.data(), *cz = cz_.data(), *nx = nx_.data(), *ny = ny_.data(),
+                  *nz = nz_.data();
+      const uint8_t* alive = alive_.data();
+      int32_t sim = 0, cnt = 0;
+      for (int q = q0; q < q1; ++q) {
+        const float nd = std::fabs(qx * nx[q] + qy * ny[q] + qz * nz[q]);
+        const float dist = std::fabs(qx * (cx[q] - px) + qy * (cy[q] - py) + qz * (cz[q] - pz));
+        const int32_t ok = int32_t(alive[q]) & int32_t(nd >= c);
+        sim += ok;
+        cnt += ok & int32_t(dist <= e);
+      }
+      if (!whole) n_similar += sim;
+      n_count += cnt;
+    }
+    similar = n_similar;
+    count = n_count;
+    if (inliers) {
+      // In block order: a sort for a few, a sweep over the flags of all blocks for many.
+      if (inliers->size() * 32 < pos_.size()) {
+        std::sort(inliers->begin(), inliers->end());
+      } else {
+        flag_.assign(pos_.size(), 0);
+        for (int k : *inliers) flag_[size_t(k)] = 1;
+        inliers->clear();
+        for (size_t k = 0; k < flag_.size(); ++k)
+          if (flag_[k]) inliers->push_back(int(k));
       }
     }
-    if (inliers) std::sort(inliers->begin(), inliers->end());
   }
 
  private:
@@ -169,7 +201,8 @@ class NormalIndex {
   std::vector<float> cx_, cy_, cz_, nx_, ny_, nz_;
   std::vector<double> w_;
   std::vector<int> block_, pos_, bucket_of_;
-  std::vector<char> alive_;
+  std::vector<uint8_t> alive_;
+  mutable std::vector<uint8_t> flag_;  // scratch for putting inliers in block order
 };
 
 // Least-squares plane through the blocks' points (vertical blocks: bottom, middle, top).
