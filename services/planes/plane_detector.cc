@@ -5,7 +5,11 @@
 #include <chrono>
 #include <cmath>
 #include <random>
+#include <cstring>
 #include <unordered_set>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include <Eigen/Eigenvalues>
 
@@ -164,7 +168,34 @@ class NormalIndex {
                   *nz = nz_.data();
       const uint8_t* alive = alive_.data();
       int32_t sim = 0, cnt = 0;
-      for (int q = q0; q < q1; ++q) {
+      int q = q0;
+#if defined(__SSE2__)
+      // Four blocks at a time, the same float operations in the same order as below.
+      {
+        const __m128 vqx = _mm_set1_ps(qx), vqy = _mm_set1_ps(qy), vqz = _mm_set1_ps(qz);
+        const __m128 vpx = _mm_set1_ps(px), vpy = _mm_set1_ps(py), vpz = _mm_set1_ps(pz);
+        const __m128 vc = _mm_set1_ps(c), ve = _mm_set1_ps(e);
+        const __m128 abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7fffffff));
+        const __m128i zero = _mm_setzero_si128();
+        for (; q + 4 <= q1; q += 4) {
+          __m128 nd = _mm_add_ps(_mm_add_ps(_mm_mul_ps(vqx, _mm_loadu_ps(nx + q)), _mm_mul_ps(vqy, _mm_loadu_ps(ny + q))),
+                                 _mm_mul_ps(vqz, _mm_loadu_ps(nz + q)));
+          nd = _mm_and_ps(nd, abs_mask);
+          __m128 dist = _mm_add_ps(
+              _mm_add_ps(_mm_mul_ps(vqx, _mm_sub_ps(_mm_loadu_ps(cx + q), vpx)), _mm_mul_ps(vqy, _mm_sub_ps(_mm_loadu_ps(cy + q), vpy))),
+              _mm_mul_ps(vqz, _mm_sub_ps(_mm_loadu_ps(cz + q), vpz)));
+          dist = _mm_and_ps(dist, abs_mask);
+          int32_t a4;
+          std::memcpy(&a4, alive + q, 4);
+          __m128i a = _mm_unpacklo_epi16(_mm_unpacklo_epi8(_mm_cvtsi32_si128(a4), zero), zero);
+          const __m128 ok = _mm_and_ps(_mm_castsi128_ps(_mm_cmpgt_epi32(a, zero)), _mm_cmpge_ps(nd, vc));
+          static constexpr int8_t kBits[16] = {0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4};  // no popcnt in x86-64 v1
+          sim += kBits[_mm_movemask_ps(ok)];
+          cnt += kBits[_mm_movemask_ps(_mm_and_ps(ok, _mm_cmple_ps(dist, ve)))];
+        }
+      }
+#endif
+      for (; q < q1; ++q) {
         const float nd = std::fabs(qx * nx[q] + qy * ny[q] + qz * nz[q]);
         const float dist = std::fabs(qx * (cx[q] - px) + qy * (cy[q] - py) + qz * (cz[q] - pz));
         const int32_t ok = int32_t(alive[q]) & int32_t(nd >= c);
