@@ -12,10 +12,10 @@ from pathlib import Path
 
 import lcm
 
-from tiltmap import paths
+from tiltmap import paths, pipeline
 from tiltmap.testbus import Listener
 from tiltmap_lcm import (heartbeat_t, mls_request_t, mls_snapshot_t, nav_grid_t, plane_list_t,
-                         point_cloud_t, sweep_request_t, sweep_status_t)
+                         point_cloud_t, sweep_status_t)
 
 REPO = paths.REPO
 SERVICES_TOML = REPO / "tools" / "services.toml"
@@ -75,15 +75,7 @@ class Client:
 
     # ---------------------------------------------------------------- sweeps
     def request_sweep(self, tilt_init_deg=-30.0, tilt_end_deg=0.0, tilt_inc_deg=0.5, pan_deg=0.0) -> int:
-        req = sweep_request_t()
-        req.utime = int(time.time() * 1e6)
-        req.request_id = next(_ids)
-        req.sender = "reliability"
-        req.pans_rad = [math.radians(pan_deg)]
-        req.npans = 1
-        req.tilt_init_rad = math.radians(tilt_init_deg)
-        req.tilt_end_rad = math.radians(tilt_end_deg)
-        req.tilt_inc_rad = math.radians(tilt_inc_deg)
+        req = pipeline.sweep_request("reliability", pan_deg, tilt_init_deg, tilt_end_deg, tilt_inc_deg)
         self.publish("SWEEP_REQUEST", req)
         return req.request_id
 

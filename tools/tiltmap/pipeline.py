@@ -78,17 +78,24 @@ def run_sweeps(listener: Listener, publish, sweeps: int, pan_deg: float, tilt_in
 SYNC_RESTARTED = "sync restarted mid-sweep"
 
 
-def _one_sweep(listener: Listener, publish, label: str, pan_deg: float, tilt_init_deg: float,
-               tilt_end_deg: float, tilt_inc_deg: float, timeout_s: float) -> sweep_status_t:
+def sweep_request(sender: str, pan_deg: float, tilt_init_deg: float, tilt_end_deg: float,
+                  tilt_inc_deg: float) -> sweep_request_t:
+    """A one-pan SWEEP_REQUEST with a fresh request id (degrees in, radians on the wire)."""
     req = sweep_request_t()
     req.utime = int(time.time() * 1e6)
     req.request_id = next(_request_ids)
-    req.sender = "tiltmap-run"
+    req.sender = sender
     req.pans_rad = [math.radians(pan_deg)]
     req.npans = 1
     req.tilt_init_rad = math.radians(tilt_init_deg)
     req.tilt_end_rad = math.radians(tilt_end_deg)
     req.tilt_inc_rad = math.radians(tilt_inc_deg)
+    return req
+
+
+def _one_sweep(listener: Listener, publish, label: str, pan_deg: float, tilt_init_deg: float,
+               tilt_end_deg: float, tilt_inc_deg: float, timeout_s: float) -> sweep_status_t:
+    req = sweep_request("tiltmap-run", pan_deg, tilt_init_deg, tilt_end_deg, tilt_inc_deg)
     seen = len(listener.messages["SWEEP_STATUS"])
     publish("SWEEP_REQUEST", req)
     deadline = time.monotonic() + timeout_s
