@@ -136,16 +136,14 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
       // Two blocks are neighbours in height when their spans come within `reach` of each other.
       const double top = double(hi[q]) + reach, bottom = double(lo[q]) - reach;
       Moments bin[9];  // by (sign di + 1) * 3 + (sign dj + 1); the block itself in bin 4
-      for (int dj = -r; dj <= r; ++dj) {
+      cells.rows(b.i, b.j, r, [&](int dj, const int* cut) {
         const int sj = dj < 0 ? 0 : (dj == 0 ? 1 : 2);
-        int cut[4];
-        cells.row(int64_t(b.j) + dj, b.i, r, cut);
         for (int seg = 0; seg < 3; ++seg) {
           Moments& acc = bin[seg * 3 + sj];
           for (int o = cut[seg]; o < cut[seg + 1]; ++o)
             if (double(lo[o]) <= top && double(hi[o]) >= bottom) acc.add(own[o]);
         }
-      }
+      });
       Moments full;
       for (const Moments& x : bin) full.add(x);
       Cov best_cov{}, cov{};

@@ -123,6 +123,26 @@ class KindGrid {
                                   return a.first != b.first ? a.first < b.first : a.second < b.second;
                                 }) - keys_.begin());
   }
+  // f(dj, cut) for the rows j + dj (dj = -r .. r, ascending) that can hold blocks, cut as row() gives.
+  template <class F>
+  void rows(int i, int j, int r, F&& f) const {
+    if (order_.empty()) return;
+    if (!dense_ || i < min_i_ || i > max_i_) {
+      for (int dj = -r; dj <= r; ++dj) {
+        int cut[4];
+        row(int64_t(j) + dj, i, r, cut);
+        f(dj, cut);
+      }
+      return;
+    }
+    const int64_t i0 = std::max<int64_t>(int64_t(i) - r, min_i_), i1 = std::min<int64_t>(int64_t(i) + r, max_i_);
+    const int64_t j0 = std::max<int64_t>(int64_t(j) - r, min_j_), j1 = std::min<int64_t>(int64_t(j) + r, max_j_);
+    for (int64_t jj = j0; jj <= j1; ++jj) {
+      const int* row_start = start_.data() + (jj - min_j_) * int64_t(ni_) - min_i_;
+      int cut[4] = {row_start[i0], row_start[i], row_start[i + 1], row_start[i1 + 1]};
+      f(int(jj - j), cut);
+    }
+  }
   // cut = {first of cells i - r .., first of cell i, first of cells i + 1 .., end of cell i + r} in row jj.
   void row(int64_t jj, int64_t i, int r, int cut[4]) const {
     cut[0] = first_at(i - r, jj);

@@ -239,23 +239,29 @@ class NormalIndex {
 // Least-squares plane through the blocks' points (vertical blocks: bottom, middle, top).
 bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members, Eigen::Vector3d& point,
                Eigen::Vector3d& normal) {
-  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-  Eigen::Matrix3d outer = Eigen::Matrix3d::Zero();
-  double n = 0;
-  auto add = [&](const Eigen::Vector3d& p) { sum += p; outer += p * p.transpose(); n += 1; };
+  double sx = 0, sy = 0, sz = 0, xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0, n = 0;
+  auto add = [&](double x, double y, double z) {
+    sx += x; sy += y; sz += z;
+    xx += x * x; xy += x * y; xz += x * z; yy += y * y; yz += y * z; zz += z * z;
+    n += 1;
+  };
   for (int k : members) {
     const Block& b = blocks[k];
+    const Eigen::Vector3d c = b.centre();
     if (b.vertical) {
-      add({b.x, b.y, b.z - b.height});
-      add(b.centre());
-      add({b.x, b.y, b.z});
+      add(b.x, b.y, double(b.z - b.height));
+      add(c.x(), c.y(), c.z());
+      add(b.x, b.y, b.z);
     } else {
-      add(b.centre());
+      add(c.x(), c.y(), c.z());
     }
   }
   if (n < 3) return false;
-  Eigen::Vector3d mean = sum / n;
-  Eigen::Matrix3d cov = outer / n - mean * mean.transpose();
+  const Eigen::Vector3d mean(sx / n, sy / n, sz / n);
+  Eigen::Matrix3d cov;
+  cov << xx / n - mean.x() * mean.x(), xy / n - mean.x() * mean.y(), xz / n - mean.x() * mean.z(),
+         xy / n - mean.y() * mean.x(), yy / n - mean.y() * mean.y(), yz / n - mean.y() * mean.z(),
+         xz / n - mean.z() * mean.x(), yz / n - mean.z() * mean.y(), zz / n - mean.z() * mean.z();
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(cov);
   if (es.info() != Eigen::Success) return false;
   Eigen::Vector3d nn = es.eigenvectors().col(0).normalized();
@@ -557,9 +563,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     const DrawGrid& g = draw_grid[a.vertical ? 1 : 0];
     const double a_top = double(a.z) + reach;
     const float a_lo = a.z - a.height;
-    for (int dj = -r; dj <= r; ++dj) {
-      int cut[4];
-      g.cells.row(int64_t(a.j) + dj, a.i, r, cut);
+    g.cells.rows(a.i, a.j, r, [&](int, const int* cut) {
       for (int q = cut[0]; q < cut[3]; ++q) {
         const int o = g.block[size_t(q)];
         if (o == b0 || assigned[o]) continue;
@@ -567,7 +571,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         if (std::fabs(g.normal[size_t(q)].dot(n0)) < cos_max) continue;
         near.push_back(o);
       }
-    }
+    });
     if (near.size() < 2) return false;
     size_t s1 = uniform(near.size());
     size_t s2 = uniform(near.size() - 1);
