@@ -13,6 +13,9 @@
 #include <cmath>
 
 #include <Eigen/Geometry>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "cell_index.h"
 #include "plane_detector.h"
@@ -72,7 +75,8 @@ bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness)
   const double c0 = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz);
   double l = 0;
   if (c0 > 0 && c1 > 0) {
-    for (int it = 0; it < 60; ++it) {
+    l = c0 / c1;  // the first step from 0, exactly
+    for (int it = 1; it < 60 && !(l <= 1e-14 * t); ++it) {
       const double q = ((l - t) * l + c1) * l - c0;
       const double dq = (3 * l - 2 * t) * l + c1;
       if (!(dq > 0)) break;
@@ -115,7 +119,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   const double reach = r * opt.cell_size_m;
   // Below this flatness the full neighbourhood is trusted; above it the block may sit on an edge.
   constexpr double kFlatEnough = 0.05;
-  std::vector<float> lo, hi;
+  std::vector<double> lo, hi;  // the spans' floats, widened once
   std::vector<Moments> own;
   for (bool vertical : {false, true}) {
     const KindGrid cells(blocks, [&](int k) { return blocks[k].vertical == vertical; });
@@ -126,22 +130,42 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
     lo.resize(m); hi.resize(m); own.resize(m);
     for (size_t q = 0; q < m; ++q) {
       const Block& b = blocks[order[q]];
-      lo[q] = b.z - b.height;
-      hi[q] = b.z;
+      lo[q] = double(b.z - b.height);
+      hi[q] = double(b.z);
       own[q] = block_moments(b);
     }
     for (size_t q = 0; q < m; ++q) {
       const int k = order[q];
       const Block& b = blocks[k];
       // Two blocks are neighbours in height when their spans come within `reach` of each other.
-      const double top = double(hi[q]) + reach, bottom = double(lo[q]) - reach;
+      const double top = hi[q] + reach, bottom = lo[q] - reach;
       Moments bin[9];  // by (sign di + 1) * 3 + (sign dj + 1); the block itself in bin 4
       cells.rows(b.i, b.j, r, [&](int dj, const int* cut) {
         const int sj = dj < 0 ? 0 : (dj == 0 ? 1 : 2);
         for (int seg = 0; seg < 3; ++seg) {
+          if (cut[seg] == cut[seg + 1]) continue;
           Moments& acc = bin[seg * 3 + sj];
+#if defined(__SSE2__)
+          // The sums in five registers (two moments each) instead of in memory.
+          __m128d a0 = _mm_loadu_pd(acc.v), a1 = _mm_loadu_pd(acc.v + 2), a2 = _mm_loadu_pd(acc.v + 4),
+                  a3 = _mm_loadu_pd(acc.v + 6), a4 = _mm_loadu_pd(acc.v + 8);
+          // Without a branch: whether a block is near in height is a coin toss for the predictor.
+          for (int o = cut[seg]; o < cut[seg + 1]; ++o) {
+            const int64_t near = -int64_t((lo[o] <= top) & (hi[o] >= bottom));
+            const __m128d mask = _mm_castsi128_pd(_mm_set1_epi64x(near));
+            const double* v = own[o].v;
+            a0 = _mm_add_pd(a0, _mm_and_pd(mask, _mm_loadu_pd(v)));
+            a1 = _mm_add_pd(a1, _mm_and_pd(mask, _mm_loadu_pd(v + 2)));
+            a2 = _mm_add_pd(a2, _mm_and_pd(mask, _mm_loadu_pd(v + 4)));
+            a3 = _mm_add_pd(a3, _mm_and_pd(mask, _mm_loadu_pd(v + 6)));
+            a4 = _mm_add_pd(a4, _mm_and_pd(mask, _mm_loadu_pd(v + 8)));
+          }
+          _mm_storeu_pd(acc.v, a0); _mm_storeu_pd(acc.v + 2, a1); _mm_storeu_pd(acc.v + 4, a2);
+          _mm_storeu_pd(acc.v + 6, a3); _mm_storeu_pd(acc.v + 8, a4);
+#else
           for (int o = cut[seg]; o < cut[seg + 1]; ++o)
-            if (double(lo[o]) <= top && double(hi[o]) >= bottom) acc.add(own[o]);
+            if (lo[o] <= top && hi[o] >= bottom) acc.add(own[o]);
+#endif
         }
       });
       Moments full;
