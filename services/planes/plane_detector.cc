@@ -511,7 +511,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   struct DrawGrid {
     KindGrid cells;
     std::vector<int> block;
-    std::vector<float> lo, hi;
+    std::vector<double> lo, hi;  // the spans' floats, widened
     std::vector<Eigen::Vector3d> normal;
   };
   DrawGrid draw_grid[2] = {{KindGrid(blocks, [&](int k) { return usable[k] && !blocks[k].vertical; }), {}, {}, {}, {}},
@@ -519,8 +519,8 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   for (DrawGrid& g : draw_grid) {
     g.block = g.cells.order();
     for (int k : g.block) {
-      g.lo.push_back(blocks[k].z - blocks[k].height);
-      g.hi.push_back(blocks[k].z);
+      g.lo.push_back(double(blocks[k].z - blocks[k].height));
+      g.hi.push_back(double(blocks[k].z));
       g.normal.push_back(normals[k]);
     }
   }
@@ -563,15 +563,21 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     const DrawGrid& g = draw_grid[a.vertical ? 1 : 0];
     const double a_top = double(a.z) + reach;
     const float a_lo = a.z - a.height;
+    const double a_lo_d = double(a_lo);
+    size_t count = 0;
     g.cells.rows(a.i, a.j, r, [&](int, const int* cut) {
+      // Every block is written, the count moves on only for a neighbour: no branch to mispredict.
+      near.resize(count + size_t(cut[3] - cut[0]));
+      int* out = near.data();
       for (int q = cut[0]; q < cut[3]; ++q) {
         const int o = g.block[size_t(q)];
-        if (o == b0 || assigned[o]) continue;
-        if (double(g.lo[size_t(q)]) > a_top || double(a_lo) > double(g.hi[size_t(q)]) + reach) continue;
-        if (std::fabs(g.normal[size_t(q)].dot(n0)) < cos_max) continue;
-        near.push_back(o);
+        const bool ok = (o != b0) & (assigned[o] == 0) & (g.lo[size_t(q)] <= a_top) &
+                        (a_lo_d <= g.hi[size_t(q)] + reach) & (std::fabs(g.normal[size_t(q)].dot(n0)) >= cos_max);
+        out[count] = o;
+        count += ok;
       }
     });
+    near.resize(count);
     if (near.size() < 2) return false;
     size_t s1 = uniform(near.size());
     size_t s2 = uniform(near.size() - 1);
