@@ -25,7 +25,8 @@ def office_map(work: Path, scene: Scene, noise: float) -> tuple[Path, dict, str]
         sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
         import mls_eval
         ck = work / f"office_noise{noise:g}.mlsck"
-        if not ck.exists():
+        # Made again when the map server was rebuilt since (its map of the same sweep may differ).
+        if not ck.exists() or ck.stat().st_mtime < paths.binary("tiltmap-mls-map").stat().st_mtime:
             _, clouds = mls_eval.sweep_clouds(scene, noise_scale=noise, seed=3)
             log = work / f"office_noise{noise:g}.lcmlog"
             mls_eval.write_sweeps_log(log, [clouds])

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <random>
+#include <cstdlib>
 #include <cstring>
 #include <unordered_set>
 #if defined(__SSE2__)
@@ -297,6 +298,7 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
     if (interior.size() >= std::max<size_t>(10, all.size() / 3)) members = interior;
   }
   if (!fit_plane(blocks, members, point, normal)) return;
+  double spread = 0;  // robust sigma of the members' offsets along the median normal
   // The core: members whose own normal is within 2 deg of the members' median normal and that lie
   // on the median plane of that normal.  More than half of a surface's blocks are interior blocks
   // with good normals, so the rim (blocks that blend a surface with its side) cannot move it.
@@ -321,7 +323,8 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
       std::vector<double> dev;
       for (double o : offsets) dev.push_back(std::fabs(o - off));
       tmp = dev;
-      const double band = std::max(0.004, 2.5 * 1.4826 * median_of(tmp));
+      spread = 1.4826 * median_of(tmp);
+      const double band = std::max(0.004, 2.5 * spread);
       std::vector<int> core;
       for (size_t q = 0; q < members.size(); ++q)
         if (dev[q] <= band && std::fabs(normals[members[q]].dot(nm)) >= cos2) core.push_back(members[q]);
@@ -342,8 +345,10 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
   }
   // Tight consensus: of a few planes through three members (and the least-squares one), the one
   // with most members within `tight`; the least-squares fit on those.  A third of biased rim blocks
-  // cannot tilt it, as they do a plain least-squares fit.
-  const double tight = 0.004;
+  // cannot tilt it, as they do a plain least-squares fit.  `tight` is 4 mm, or the members' robust
+  // sigma when larger: a noisy map's wall is a slab a dozen cm thick, and a 4 mm slice of it is
+  // any of its layers (a wall 6 cm off, or tilted 1.7 deg, on the noisy office).
+  const double tight = std::max(0.004, spread);
   auto within = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& n, std::vector<int>* out) {
     int count = 0;
     for (int k : members)
