@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <iostream>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 #include <ctime>
 
@@ -181,6 +182,13 @@ int main(int argc, char** argv) {
     // --methods similar,original,cgal (the default: all three); e.g. `--methods similar` to profile one.
     const std::string methods = "," + config.get_string("methods", "similar,original,cgal") + ",";
     auto wanted = [&](const char* m) { return methods.find("," + std::string(m) + ",") != std::string::npos; };
+    // --dump_normals FILE: the block normals as CSV (nx, ny, nz per block, in block order).
+    if (const std::string dump = config.get_string("dump_normals", ""); !dump.empty()) {
+      FILE* f = std::fopen(dump.c_str(), "w");
+      if (!f) throw std::runtime_error("cannot write " + dump);
+      for (const auto& nn : normals) std::fprintf(f, "%.7f,%.7f,%.7f\n", nn.x(), nn.y(), nn.z());
+      std::fclose(f);
+    }
     Run similar, original, cgal;
     if (wanted("similar")) similar = run_ours(blocks, opt, repeat);
     tp::PlaneOptions original_opt = opt;
