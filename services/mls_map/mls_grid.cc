@@ -1,8 +1,10 @@
 #include "mls_grid.h"
 
 #include <algorithm>
+#include <cstddef>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 
 #include "ray_traversal.h"
 
@@ -247,8 +249,13 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   }
   const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
   const double t_stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;
-  // The traversal of ray_traversal.h, specialised: the tile is looked up only when the ray enters
-  // another one, heights are tracked in mm along the ray, nothing is allocated.
+  // The traversal of ray_traversal.h (every cell the segment crosses, in order, the same choice at
+  // a corner), specialised for speed: t runs in fixed point (units of 2^-32), heights in mm/1024
+  // offset by 32768 mm so they stay positive (|z| <= 30 m) and come from t by one multiply; the
+  // cell is an offset into cells_ moved by ±1 or ±kTileSide, and the tile directory is consulted
+  // only at the t where the ray leaves a tile.  No end guard is needed: the segment ends
+  // boundary_epsilon_m short of the hit, so every crossing it makes has t <= 1 - ε/len while the
+  // next one of either axis has t >= 1, a gap far above the fixed point's rounding.
   int64_t i = static_cast<int64_t>(std::floor(fox)), j = static_cast<int64_t>(std::floor(foy));
   const double ddx = fpx - fox, ddy = fpy - foy;
   const double inf = std::numeric_limits<double>::infinity();
@@ -259,47 +266,42 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   double next_j = ddy > 0 ? (static_cast<double>(j) + 1 - foy) * delta_j
                 : ddy < 0 ? (foy - static_cast<double>(j)) * delta_j : inf;
   const int64_t n = std::llabs(ie - i) + std::llabs(je - j);
-  // The stepping runs in fixed point (t in units of 2^-32, heights in mm/1024 plus 32768 mm so
-  // they stay positive, |z| <= 30 m): integer compares and adds keep the step's dependency chain
-  // short; floats are only computed where a cell holds blocks in the beam's band.
   constexpr double kT = 4294967296.0;  // 2^32
+  constexpr int64_t kT_fx = INT64_C(1) << 32;
   constexpr int64_t kFar = INT64_C(1) << 60;
-  const double oz_mm = oz * 1000.0 + 32768.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
-  // (t >= 0 and the offset heights are positive: truncation after + 0.5 rounds)
   auto t_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::min(t, 1e6) * kT + 0.5) : kFar; };
-  auto z_fx = [&](double t) {
-    return std::isfinite(t) ? static_cast<int64_t>((oz_mm + std::min(t, 1e6) * dz_mm) * 1024.0 + 0.5) : 0;
-  };
   int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
   const int64_t di_fx = t_fx(delta_i), dj_fx = t_fx(delta_j);
-  int64_t zi_fx = z_fx(next_i), zj_fx = z_fx(next_j);
-  const int64_t dzi_fx = std::isfinite(delta_i) ? static_cast<int64_t>(std::nearbyint(delta_i * dz_mm * 1024.0)) : 0;
-  const int64_t dzj_fx = std::isfinite(delta_j) ? static_cast<int64_t>(std::nearbyint(delta_j * dz_mm * 1024.0)) : 0;
+  const double oz_mm = oz * 1000.0 + 32768.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
+  const int64_t z0_fx = static_cast<int64_t>(oz_mm * 1024.0 + 0.5);
+  const int64_t dz_q = static_cast<int64_t>(std::nearbyint(dz_mm * 1024.0));
   const int64_t pz_fx = static_cast<int64_t>((pz * 1000.0 + 32768.0) * 1024.0 + 0.5);
   const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
   const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
   const RayLine line = free_line(o, p, variance, back, len);
-  int64_t t_enter_fx = 0;
-  int64_t z_enter_fx = static_cast<int64_t>(oz_mm * 1024.0 + 0.5);
-  int64_t tile_i = INT64_MIN, tile_j = INT64_MIN;
-  Cell* base = nullptr;
-  for (int64_t k = 0;; ++k) {
-    const bool last = k == n;
-    // Branch-free choice of the side left first (a coin toss on diagonal rays).
-    const bool along_i = !last && ((j == je) | ((i != ie) & (ni_fx <= nj_fx)));
-    const int64_t t_exit_fx = last ? static_cast<int64_t>(kT) : (along_i ? ni_fx : nj_fx);
-    const int64_t z_exit_fx = last ? pz_fx : (along_i ? zi_fx : zj_fx);
-    const int64_t ti = i >> kTileBits, tj = j >> kTileBits;
-    if (ti != tile_i || tj != tile_j) {
-      base = tile_cells(ti, tj);
-      tile_i = ti;
-      tile_j = tj;
-    }
-    Cell& c = base[local_index(i, j)];
-    const int64_t zmin_fx = std::min(z_enter_fx, z_exit_fx), zmax_fx = std::max(z_enter_fx, z_exit_fx);
+  const std::ptrdiff_t move_i = step_i, move_j = static_cast<std::ptrdiff_t>(step_j) * kTileSide;
+  // The tile the ray is in, and the t of its crossing out of it (the first of either axis).
+  int64_t ti = 0, tj = 0;
+  std::ptrdiff_t at = 0, tile_base = 0;
+  int64_t t_leave_fx = 0;
+  auto enter_tile = [&](int64_t ci, int64_t cj) {
+    ti = ci >> kTileBits;
+    tj = cj >> kTileBits;
+    tile_base = tile_cells(ti, tj) - cells_.data();  // may allocate: cells_ may move
+    at = tile_base + static_cast<std::ptrdiff_t>(local_index(ci, cj));
+    const int64_t li = ci & (kTileSide - 1), lj = cj & (kTileSide - 1);
+    const int64_t room_i = step_i > 0 ? kTileSide - 1 - li : li, room_j = step_j > 0 ? kTileSide - 1 - lj : lj;
+    const int64_t out_i = ni_fx >= kFar ? kFar : ni_fx + room_i * di_fx;
+    const int64_t out_j = nj_fx >= kFar ? kFar : nj_fx + room_j * dj_fx;
+    t_leave_fx = std::min(out_i, out_j);
+  };
+  enter_tile(i, j);
+  // The work in one cell: widen its observed band, carve where it holds blocks in the band.
+  auto visit = [&](Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, int64_t zmin_fx, int64_t zmax_fx,
+                   bool end_cell) {
     const int lo = static_cast<int>(zmin_fx >> 10) - 32768;
     const int hi = static_cast<int>(zmax_fx >> 10) - 32767;
-    // Unconditional stores: whether a beam widens a cell's band is a coin toss too.
+    // Unconditional stores: whether a beam widens a cell's band is a coin toss.
     c.observed_lo_mm = static_cast<int16_t>(std::min<int>(lo, c.observed_lo_mm));
     c.observed_hi_mm = static_cast<int16_t>(std::max<int>(hi, c.observed_hi_mm));
     if (c.head != kNone && t_enter_fx < t_stop_fx &&
@@ -310,17 +312,45 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
       const float za = oz + static_cast<float>(t_enter) * seg_dz;
       const float zc = oz + static_cast<float>(std::min(t_exit, t_stop)) * seg_dz;
       const float zl = std::min(za, zc), zh = std::max(za, zc);
-      carve_cell(c, zl, zh, last, pz, line);
+      carve_cell(c, zl, zh, end_cell, pz, line);  // touches blocks only: cells_ does not move
     }
-    if (last) break;
-    t_enter_fx = t_exit_fx;
-    z_enter_fx = z_exit_fx;
-    i += along_i ? step_i : 0;
-    j += along_i ? 0 : step_j;
-    ni_fx += along_i ? di_fx : 0;
-    nj_fx += along_i ? 0 : dj_fx;
-    zi_fx += along_i ? dzi_fx : 0;
-    zj_fx += along_i ? 0 : dzj_fx;
+  };
+  int64_t t_enter_fx = 0, z_enter_fx = z0_fx;
+  // Every cell but the last.  The ray's height is monotonic in t: which end of a cell's span is
+  // lower is known per ray (a loop for each way).
+  auto walk = [&](auto rising) {
+    Cell* cells = cells_.data();
+    for (int64_t k = 0; k < n; ++k) {
+      const bool along_i = ni_fx <= nj_fx;  // a coin toss on diagonal rays: no branch on it
+      const int64_t t_exit_fx = along_i ? ni_fx : nj_fx;
+      const int64_t z_exit_fx = z0_fx + ((std::min(t_exit_fx, kT_fx) * dz_q) >> 32);
+      if constexpr (decltype(rising)::value)
+        visit(cells[at], t_enter_fx, t_exit_fx, z_enter_fx, z_exit_fx, false);
+      else
+        visit(cells[at], t_enter_fx, t_exit_fx, z_exit_fx, z_enter_fx, false);
+      t_enter_fx = t_exit_fx;
+      z_enter_fx = z_exit_fx;
+      ni_fx += along_i ? di_fx : 0;
+      nj_fx += along_i ? 0 : dj_fx;
+      if (t_exit_fx != t_leave_fx) {
+        at += along_i ? move_i : move_j;
+      } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
+        const std::ptrdiff_t local = at - tile_base;
+        const int64_t ci = ti * kTileSide + (local & (kTileSide - 1)) + (along_i ? step_i : 0);
+        const int64_t cj = tj * kTileSide + (local >> kTileBits) + (along_i ? 0 : step_j);
+        enter_tile(ci, cj);
+        cells = cells_.data();
+      }
+    }
+  };
+  if (dz_q >= 0) walk(std::true_type{}); else walk(std::false_type{});
+  visit(cells_[static_cast<size_t>(at)], t_enter_fx, kT_fx, std::min(z_enter_fx, pz_fx), std::max(z_enter_fx, pz_fx),
+        true);
+  {  // where the stepping ended is the hit's cell (see above); its coordinates for add_point
+    const std::ptrdiff_t local = at - tile_base;
+    i = ti * kTileSide + (local & (kTileSide - 1));
+    j = tj * kTileSide + (local >> kTileBits);
+    if (i != ie || j != je) ++stats_.traversal_end_mismatch;
   }
   stats_.cells_traversed += n + 1;
   // A block is a height estimate: what the point tells about z is the beam's variance projected

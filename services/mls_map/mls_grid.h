@@ -87,6 +87,7 @@ struct Stats {
   int64_t rejected_nonfinite = 0, rejected_variance = 0, rejected_bounds = 0, rejected_range = 0;
   int64_t rejected_memory = 0;
   int64_t cells_traversed = 0;
+  int64_t traversal_end_mismatch = 0;  // the stepping ended beside the hit's cell (rounding): 0
   int64_t blocks_created = 0, blocks_deleted = 0, blocks_cut = 0, blocks_split = 0;
   int64_t blocks_merged = 0, became_vertical = 0;
 };

@@ -1,4 +1,5 @@
 #include "mls_grid.h"
+#include "ray_traversal.h"
 
 #include <cmath>
 #include <limits>
@@ -303,4 +304,46 @@ TEST(MlsGridStorage, TileCapRefusesNewAreaButKeepsMapping) {
   EXPECT_EQ(g.stats().rejected_memory, 1);
   beam(g, 1.0f, 1.0f, 1.0f, 1.3f, 1.2f, 0.0f);  // inside the allocated tile: still mapped
   EXPECT_LE(g.memory_bytes(), sizeof(MlsGrid) + 3 * kTileCells * sizeof(Cell) + 4096 * sizeof(Block) + 4096);
+}
+
+// The insertion's specialised stepping (fixed point, tile offsets, no end guard) visits exactly the
+// cells the reference traversal does: random rays of every direction and length, across tile
+// edges and into negative cells, each on an empty map, compared by the cells left observed.
+TEST(MlsGrid, InsertionVisitsExactlyTheReferenceTraversalsCells) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> pos(-3.0f, 3.0f), height(-1.0f, 2.0f);
+  Options o = small_grid();
+  o.origin_x_m = -5.0;
+  o.origin_y_m = -5.0;
+  for (int k = 0; k < 3000; ++k) {
+    MlsGrid g(o);
+    const float a[3] = {pos(rng), pos(rng), height(rng)};
+    float b[3] = {pos(rng), pos(rng), height(rng)};
+    if (k % 10 == 0) b[1] = a[1];                       // along a row
+    if (k % 10 == 1) b[0] = a[0];                       // along a column
+    if (k % 10 == 2) { b[0] = a[0] + 1.6f; b[1] = a[1] + 1.6f; }  // diagonal
+    if (k % 10 == 3) { b[0] = 0.05f * std::round(b[0] / 0.05f); }  // ends on a cell edge
+    ASSERT_EQ(g.insert(a, b, kVar), Reject::kNone);
+    const double dx = b[0] - a[0], dy = b[1] - a[1], dz = b[2] - a[2];
+    const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
+    const double back = 1.0 - o.boundary_epsilon_m / len, inv = 1.0 / o.cell_size_m;
+    const double fox = (a[0] - o.origin_x_m) * inv, foy = (a[1] - o.origin_y_m) * inv;
+    std::vector<std::pair<int64_t, int64_t>> want;
+    traverse_cells(fox, foy, fox + back * dx * inv, foy + back * dy * inv, [&](int64_t i, int64_t j, double, double) {
+      want.emplace_back(i, j);
+      return true;
+    });
+    size_t observed = 0;
+    for (const auto& [i, j] : want) {
+      const Cell* c = g.cell(i, j);
+      ASSERT_TRUE(c && c->observed()) << "ray " << k << " cell " << i << "," << j;
+    }
+    int64_t i0, j0, i1, j1;
+    ASSERT_TRUE(g.touched_range(i0, j0, i1, j1));
+    for (int64_t j = j0; j <= j1; ++j)
+      for (int64_t i = i0; i <= i1; ++i)
+        if (const Cell* c = g.cell(i, j); c && c->observed()) ++observed;
+    ASSERT_EQ(observed, want.size()) << "ray " << k;
+    EXPECT_EQ(g.stats().traversal_end_mismatch, 0);
+  }
 }

@@ -128,6 +128,7 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
   std::printf("mls.map_bytes: %zu bytes\n", grid.memory_bytes());
   std::printf("mls.blocks: %zu blocks\n", grid.block_count());
   std::printf("mls.cells_per_ray: %.1f cells\n", npoints ? double(grid.stats().cells_traversed) / npoints : 0.0);
+  std::printf("mls.traversal_end_mismatch: %lld rays\n", static_cast<long long>(grid.stats().traversal_end_mismatch));
   std::printf("mls.ray_consistency: %.4f fraction\n", consistency(grid, scans, holdout, false));
   if (holdout > 1) {
     MlsGrid partial(options);
