@@ -64,7 +64,9 @@ Cov covariance(const Moments& m) {
 // Flatness = the smallest eigenvalue over the middle one (0 for a perfect plane; scale-free, so
 // a wall's tall spans do not make it look flat); also the smallest eigenvalue.  False for a
 // degenerate set (a line or a point: collinear points fix no plane).
-bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness) {
+// With `beat`: false as soon as the flatness is sure not to be below it (λ0 >= c0/c1, the first
+// Newton step, and λ1 <= (t - λ0) / 2), which spares most losing halves their Newton iterations.
+bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness, double beat = INFINITY) {
   if (m.v[0] < 3) return false;
   cov = covariance(m);
   const double xx = cov.a[0], xy = cov.a[1], xz = cov.a[2], yy = cov.a[3], yz = cov.a[4], zz = cov.a[5];
@@ -76,6 +78,7 @@ bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness)
   double l = 0;
   if (c0 > 0 && c1 > 0) {
     l = c0 / c1;  // the first step from 0, exactly
+    if (l >= beat * 0.5 * (t - l)) return false;
     for (int it = 1; it < 60 && !(l <= 1e-14 * t); ++it) {
       const double q = ((l - t) * l + c1) * l - c0;
       const double dq = (3 * l - 2 * t) * l + c1;
@@ -182,7 +185,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
           for (int c : h) half.add(bin[c]);
           // A half must hold a fair share of the blocks to speak for the block.
           if (half.v[0] / points_per_block < std::max(4.0, 0.3 * full_blocks) - 1e-9) continue;
-          if (pca_flatness(half, cov, l, flat) && flat < best_flat) { best_cov = cov; best_l = l; best_flat = flat; }
+          if (pca_flatness(half, cov, l, flat, best_flat) && flat < best_flat) { best_cov = cov; best_l = l; best_flat = flat; }
         }
       }
       if (best_flat > 1e8) continue;
