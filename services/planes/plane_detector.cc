@@ -537,17 +537,21 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
       if (usable[k]) kind[blocks[k].vertical ? 1 : 0].push_back(k);
     for (int v = 0; v < 2; ++v) pools[v].build(kind[v], centres, normals, opt.max_angle_rad, size_t(n));
   }
-  std::vector<int> open;  // unassigned usable blocks, for drawing the first block
-  // Blocks assigned since the last rebuild leave the pools; `open` is made again.
+  std::vector<int> open;  // unassigned usable blocks (ascending), for drawing the first block
+  for (int k = 0; k < n; ++k)
+    if (usable[k]) open.push_back(k);
+  // Blocks assigned since the last rebuild leave `open` (keeping its order) and the pools.
   auto rebuild = [&]() {
-    open.clear();
-    for (int k = 0; k < n; ++k) {
-      if (!usable[k]) continue;
+    size_t kept = 0;
+    for (int k : open) {
       if (assigned[k]) { pools[blocks[k].vertical ? 1 : 0].remove(k); continue; }
-      open.push_back(k);
+      open[kept++] = k;
     }
+    open.resize(kept);
   };
-  rebuild();
+  // Blocks found with fewer than two candidate neighbours: they never get more (blocks only
+  // leave), so drawing one again needs no new look.
+  std::vector<char> lonely(size_t(n), 0);
 
   // The tilt axis; the scan centre turns around it 0.11 m away (DESIGN §4).
   auto through_sensor = [&](const Plane& p) {
@@ -562,6 +566,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   auto draw = [&]() -> bool {
     ++result.draws;
     int b0 = open[uniform(open.size())];
+    if (lonely[size_t(b0)]) return false;
     const Block& a = blocks[b0];
     const Eigen::Vector3d& n0 = normals[b0];
     near.clear();
@@ -583,7 +588,7 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
       }
     });
     near.resize(count);
-    if (near.size() < 2) return false;
+    if (near.size() < 2) { lonely[size_t(b0)] = 1; return false; }
     size_t s1 = uniform(near.size());
     size_t s2 = uniform(near.size() - 1);
     if (s2 >= s1) ++s2;
