@@ -304,6 +304,7 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
   // with good normals, so the rim (blocks that blend a surface with its side) cannot move it.
   {
     std::vector<double> comp[3];
+    for (auto& v : comp) v.reserve(members.size());
     for (int k : members) {
       Eigen::Vector3d n = normals[k].dot(normal) < 0 ? Eigen::Vector3d(-normals[k]) : normals[k];
       for (int a = 0; a < 3; ++a) comp[a].push_back(n[a]);
@@ -349,12 +350,14 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
   // sigma when larger: a noisy map's wall is a slab a dozen cm thick, and a 4 mm slice of it is
   // any of its layers (a wall 6 cm off, or tilted 1.7 deg, on the noisy office).
   const double tight = std::max(0.004, spread);
+  std::vector<Eigen::Vector3d> centre_of(members.size());
+  for (size_t q = 0; q < members.size(); ++q) centre_of[q] = blocks[members[q]].centre();
   auto within = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& n, std::vector<int>* out) {
     int count = 0;
-    for (int k : members)
-      if (std::fabs(n.dot(blocks[k].centre() - p)) <= tight) {
+    for (size_t q = 0; q < members.size(); ++q)
+      if (std::fabs(n.dot(centre_of[q] - p)) <= tight) {
         ++count;
-        if (out) out->push_back(k);
+        if (out) out->push_back(members[q]);
       }
     return count;
   };
