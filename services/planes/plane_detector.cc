@@ -351,13 +351,23 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
   // any of its layers (a wall 6 cm off, or tilted 1.7 deg, on the noisy office).
   const double tight = std::max(0.004, spread);
   std::vector<Eigen::Vector3d> centre_of(members.size());
-  for (size_t q = 0; q < members.size(); ++q) centre_of[q] = blocks[members[q]].centre();
+  std::vector<double> cx(members.size()), cy(members.size()), cz(members.size());
+  for (size_t q = 0; q < members.size(); ++q) {
+    centre_of[q] = blocks[members[q]].centre();
+    cx[q] = centre_of[q].x(); cy[q] = centre_of[q].y(); cz[q] = centre_of[q].z();
+  }
   auto within = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& n, std::vector<int>* out) {
     int count = 0;
+    if (!out) {  // counting only: columns, no branch
+      const double nx = n.x(), ny = n.y(), nz = n.z(), px = p.x(), py = p.y(), pz = p.z();
+      for (size_t q = 0; q < members.size(); ++q)
+        count += std::fabs(nx * (cx[q] - px) + ny * (cy[q] - py) + nz * (cz[q] - pz)) <= tight;
+      return count;
+    }
     for (size_t q = 0; q < members.size(); ++q)
       if (std::fabs(n.dot(centre_of[q] - p)) <= tight) {
         ++count;
-        if (out) out->push_back(members[q]);
+        out->push_back(members[q]);
       }
     return count;
   };
