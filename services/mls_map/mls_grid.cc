@@ -251,7 +251,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const double t_stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;
   // The traversal of ray_traversal.h (every cell the segment crosses, in order, the same choice at
   // a corner), specialised for speed: t runs in fixed point (units of 2^-32), heights in mm/1024
-  // offset by 32768 mm so they stay positive (|z| <= 30 m) and come from t by one multiply; the
+  // (an arithmetic shift by 10 floors them to mm) and come from t by one multiply; the
   // cell is an offset into cells_ moved by ±1 or ±kTileSide, and the tile directory is consulted
   // only at the t where the ray leaves a tile.  No end guard is needed: the segment ends
   // boundary_epsilon_m short of the hit, so every crossing it makes has t <= 1 - ε/len while the
@@ -267,90 +267,34 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
                 : ddy < 0 ? (foy - static_cast<double>(j)) * delta_j : inf;
   const int64_t n = std::llabs(ie - i) + std::llabs(je - j);
   constexpr double kT = 4294967296.0;  // 2^32
-  constexpr int64_t kT_fx = INT64_C(1) << 32;
   constexpr int64_t kFar = INT64_C(1) << 60;
   auto t_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::min(t, 1e6) * kT + 0.5) : kFar; };
   int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
   const int64_t di_fx = t_fx(delta_i), dj_fx = t_fx(delta_j);
-  const double oz_mm = oz * 1000.0 + 32768.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
-  const int64_t z0_fx = static_cast<int64_t>(oz_mm * 1024.0 + 0.5);
+  const double oz_mm = oz * 1000.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
+  const int64_t z0_fx = static_cast<int64_t>(std::floor(oz_mm * 1024.0 + 0.5));
   const int64_t dz_q = static_cast<int64_t>(std::nearbyint(dz_mm * 1024.0));
-  const int64_t pz_fx = static_cast<int64_t>((pz * 1000.0 + 32768.0) * 1024.0 + 0.5);
+  const int64_t pz_fx = static_cast<int64_t>(std::floor(pz * 1000.0 * 1024.0 + 0.5));
   const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
   const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
-  const RayLine line = free_line(o, p, variance, back, len);
-  const std::ptrdiff_t move_i = step_i, move_j = static_cast<std::ptrdiff_t>(step_j) * kTileSide;
-  // The tile the ray is in, and the t of its crossing out of it (the first of either axis).
-  int64_t ti = 0, tj = 0;
-  std::ptrdiff_t at = 0, tile_base = 0;
-  int64_t t_leave_fx = 0;
-  auto enter_tile = [&](int64_t ci, int64_t cj) {
-    ti = ci >> kTileBits;
-    tj = cj >> kTileBits;
-    tile_base = tile_cells(ti, tj) - cells_.data();  // may allocate: cells_ may move
-    at = tile_base + static_cast<std::ptrdiff_t>(local_index(ci, cj));
-    const int64_t li = ci & (kTileSide - 1), lj = cj & (kTileSide - 1);
-    const int64_t room_i = step_i > 0 ? kTileSide - 1 - li : li, room_j = step_j > 0 ? kTileSide - 1 - lj : lj;
-    const int64_t out_i = ni_fx >= kFar ? kFar : ni_fx + room_i * di_fx;
-    const int64_t out_j = nj_fx >= kFar ? kFar : nj_fx + room_j * dj_fx;
-    t_leave_fx = std::min(out_i, out_j);
-  };
-  enter_tile(i, j);
-  // The work in one cell: widen its observed band, carve where it holds blocks in the band.
-  auto visit = [&](Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, int64_t zmin_fx, int64_t zmax_fx,
-                   bool end_cell) {
-    const int lo = static_cast<int>(zmin_fx >> 10) - 32768;
-    const int hi = static_cast<int>(zmax_fx >> 10) - 32767;
-    // Unconditional stores: whether a beam widens a cell's band is a coin toss.
-    c.observed_lo_mm = static_cast<int16_t>(std::min<int>(lo, c.observed_lo_mm));
-    c.observed_hi_mm = static_cast<int16_t>(std::max<int>(hi, c.observed_hi_mm));
-    if (c.head != kNone && t_enter_fx < t_stop_fx &&
-        zmax_fx + pad_fx >= (static_cast<int64_t>(c.blocks_lo_mm) + 32768) * 1024 &&
-        zmin_fx - pad_fx <= (static_cast<int64_t>(c.blocks_hi_mm) + 32768) * 1024) {
-      const double t_enter = static_cast<double>(t_enter_fx) / kT;
-      const double t_exit = std::min(static_cast<double>(t_exit_fx) / kT, 1.0);
-      const float za = oz + static_cast<float>(t_enter) * seg_dz;
-      const float zc = oz + static_cast<float>(std::min(t_exit, t_stop)) * seg_dz;
-      const float zl = std::min(za, zc), zh = std::max(za, zc);
-      carve_cell(c, zl, zh, end_cell, pz, line);  // touches blocks only: cells_ does not move
-    }
-  };
-  int64_t t_enter_fx = 0, z_enter_fx = z0_fx;
-  // Every cell but the last.  The ray's height is monotonic in t: which end of a cell's span is
-  // lower is known per ray (a loop for each way).
-  auto walk = [&](auto rising) {
-    Cell* cells = cells_.data();
-    for (int64_t k = 0; k < n; ++k) {
-      const bool along_i = ni_fx <= nj_fx;  // a coin toss on diagonal rays: no branch on it
-      const int64_t t_exit_fx = along_i ? ni_fx : nj_fx;
-      const int64_t z_exit_fx = z0_fx + ((std::min(t_exit_fx, kT_fx) * dz_q) >> 32);
-      if constexpr (decltype(rising)::value)
-        visit(cells[at], t_enter_fx, t_exit_fx, z_enter_fx, z_exit_fx, false);
-      else
-        visit(cells[at], t_enter_fx, t_exit_fx, z_exit_fx, z_enter_fx, false);
-      t_enter_fx = t_exit_fx;
-      z_enter_fx = z_exit_fx;
-      ni_fx += along_i ? di_fx : 0;
-      nj_fx += along_i ? 0 : dj_fx;
-      if (t_exit_fx != t_leave_fx) {
-        at += along_i ? move_i : move_j;
-      } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
-        const std::ptrdiff_t local = at - tile_base;
-        const int64_t ci = ti * kTileSide + (local & (kTileSide - 1)) + (along_i ? step_i : 0);
-        const int64_t cj = tj * kTileSide + (local >> kTileBits) + (along_i ? 0 : step_j);
-        enter_tile(ci, cj);
-        cells = cells_.data();
-      }
-    }
-  };
-  if (dz_q >= 0) walk(std::true_type{}); else walk(std::false_type{});
-  visit(cells_[static_cast<size_t>(at)], t_enter_fx, kT_fx, std::min(z_enter_fx, pz_fx), std::max(z_enter_fx, pz_fx),
-        true);
-  {  // where the stepping ended is the hit's cell (see above); its coordinates for add_point
-    const std::ptrdiff_t local = at - tile_base;
-    i = ti * kTileSide + (local & (kTileSide - 1));
-    j = tj * kTileSide + (local >> kTileBits);
-    if (i != ie || j != je) ++stats_.traversal_end_mismatch;
+  RayWalk w;
+  w.n = n;
+  w.di_fx = di_fx;
+  w.dj_fx = dj_fx;
+  w.z0_fx = z0_fx;
+  w.dz_q = dz_q;
+  w.pz_fx = pz_fx;
+  w.t_stop_fx = t_stop_fx;
+  w.pad_fx = pad_fx;
+  w.step_i = step_i;
+  w.step_j = step_j;
+  w.span = RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, variance, back, len)};
+  const TilePlace start = enter_tile(i, j, step_i, step_j, ni_fx, nj_fx, di_fx, dj_fx);
+  const TilePlace end = dz_q >= 0 ? walk<true>(w, ni_fx, nj_fx, start) : walk<false>(w, ni_fx, nj_fx, start);
+  {  // where the stepping ended is the hit's cell (see above)
+    const std::ptrdiff_t local = end.at - end.base;
+    if (end.ti * kTileSide + (local & (kTileSide - 1)) != ie || end.tj * kTileSide + (local >> kTileBits) != je)
+      ++stats_.traversal_end_mismatch;
   }
   stats_.cells_traversed += n + 1;
   // A block is a height estimate: what the point tells about z is the beam's variance projected
@@ -362,6 +306,80 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   add_point(touch(ie, je), p[0], p[1], p[2], variance_z);
   ++stats_.points_inserted;
   return Reject::kNone;
+}
+
+MlsGrid::TilePlace MlsGrid::enter_tile(int64_t i, int64_t j, int step_i, int step_j, int64_t ni_fx, int64_t nj_fx,
+                                        int64_t di_fx, int64_t dj_fx) {
+  constexpr int64_t kFar = INT64_C(1) << 60;
+  TilePlace t;
+  t.ti = i >> kTileBits;
+  t.tj = j >> kTileBits;
+  t.base = tile_cells(t.ti, t.tj) - cells_.data();  // may allocate: cells_ may move
+  t.at = t.base + static_cast<std::ptrdiff_t>(local_index(i, j));
+  const int64_t li = i & (kTileSide - 1), lj = j & (kTileSide - 1);
+  const int64_t room_i = step_i > 0 ? kTileSide - 1 - li : li, room_j = step_j > 0 ? kTileSide - 1 - lj : lj;
+  const int64_t out_i = ni_fx >= kFar ? kFar : ni_fx + room_i * di_fx;
+  const int64_t out_j = nj_fx >= kFar ? kFar : nj_fx + room_j * dj_fx;
+  t.t_leave_fx = std::min(out_i, out_j);
+  return t;
+}
+
+// The carve of the ray's span in one cell, t_enter..t_exit in units of 2^-32 of the segment.
+void MlsGrid::carve_span(Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, bool end_cell, const RaySpan& r) {
+  constexpr double kT = 4294967296.0;
+  const double t_enter = static_cast<double>(t_enter_fx) / kT;
+  const double t_exit = std::min(static_cast<double>(t_exit_fx) / kT, 1.0);
+  const float za = r.oz + static_cast<float>(t_enter) * r.seg_dz;
+  const float zc = r.oz + static_cast<float>(std::min(t_exit, r.t_stop)) * r.seg_dz;
+  carve_cell(c, std::min(za, zc), std::max(za, zc), end_cell, r.pz, r.line);
+}
+
+// The cells of one ray (see insert): its own function so that the loop's state, all locals
+// here, lives in registers.  kRising: the ray's height grows with t (it is monotonic), so which
+// end of a cell's span is lower is known.  Returns where it ended (the hit's cell).
+template <bool kRising>
+MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx, TilePlace tile) {
+  constexpr int64_t kT_fx = INT64_C(1) << 32;
+  const std::ptrdiff_t move_i = w.step_i, move_j = static_cast<std::ptrdiff_t>(w.step_j) * kTileSide;
+  const int64_t di_fx = w.di_fx, dj_fx = w.dj_fx, z0_fx = w.z0_fx, dz_q = w.dz_q;
+  const int64_t t_stop_fx = w.t_stop_fx, pad_fx = w.pad_fx;
+  Cell* cells = cells_.data();
+  int64_t t_enter_fx = 0, z_enter_fx = z0_fx;
+  auto visit = [&](Cell& c, int64_t t_exit_fx, int64_t zmin_fx, int64_t zmax_fx, bool end_cell) {
+    // Unconditional stores: whether a beam widens a cell's band is a coin toss.
+    c.observed_lo_mm = static_cast<int16_t>(std::min<int>(static_cast<int>(zmin_fx >> 10), c.observed_lo_mm));
+    c.observed_hi_mm = static_cast<int16_t>(std::max<int>(static_cast<int>(zmax_fx >> 10) + 1, c.observed_hi_mm));
+    if (c.head != kNone && t_enter_fx < t_stop_fx &&
+        zmax_fx + pad_fx >= static_cast<int64_t>(c.blocks_lo_mm) * 1024 &&
+        zmin_fx - pad_fx <= static_cast<int64_t>(c.blocks_hi_mm) * 1024)
+      carve_span(c, t_enter_fx, t_exit_fx, end_cell, w.span);  // touches blocks only: cells_ stays
+  };
+  for (int64_t k = w.n; k > 0; --k) {
+    // Along i or j is a coin toss on diagonal rays: chosen by a mask (all ones: along i), so the
+    // compiler does not make it a branch (it did: a million mispredictions a sweep).
+    const int64_t m = -static_cast<int64_t>(ni_fx <= nj_fx);
+    const int64_t t_exit_fx = (ni_fx & m) | (nj_fx & ~m);
+    const int64_t z_exit_fx = z0_fx + ((t_exit_fx * dz_q) >> 32);  // t_exit < 1: no overflow
+    if constexpr (kRising)
+      visit(cells[tile.at], t_exit_fx, z_enter_fx, z_exit_fx, false);
+    else
+      visit(cells[tile.at], t_exit_fx, z_exit_fx, z_enter_fx, false);
+    t_enter_fx = t_exit_fx;
+    z_enter_fx = z_exit_fx;
+    ni_fx += di_fx & m;
+    nj_fx += dj_fx & ~m;
+    if (__builtin_expect(t_exit_fx != tile.t_leave_fx, 1)) {
+      tile.at += (move_i & m) | (move_j & ~m);
+    } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
+      const std::ptrdiff_t local = tile.at - tile.base;
+      const int64_t ci = tile.ti * kTileSide + (local & (kTileSide - 1)) + (m ? w.step_i : 0);
+      const int64_t cj = tile.tj * kTileSide + (local >> kTileBits) + (m ? 0 : w.step_j);
+      tile = enter_tile(ci, cj, w.step_i, w.step_j, ni_fx, nj_fx, di_fx, dj_fx);  // may allocate
+      cells = cells_.data();
+    }
+  }
+  visit(cells[tile.at], kT_fx, std::min(z_enter_fx, w.pz_fx), std::max(z_enter_fx, w.pz_fx), true);
+  return tile;
 }
 
 // The ray's span [zl, zh] in this cell opens a hole of diameter cell/4 (DESIGN §5).

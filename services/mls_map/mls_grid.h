@@ -8,6 +8,7 @@
 // allocates nothing in the steady state.
 #pragma once
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -191,6 +192,27 @@ class MlsGrid {
   int32_t new_block();
   void free_block(int32_t index);
   void carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, const RayLine& ray);
+  // The insertion's traversal (insert, walk): where the ray is (its tile, offsets into cells_,
+  // the t it leaves the tile at) and what stays fixed along it.
+  struct TilePlace {
+    std::ptrdiff_t at, base;
+    int64_t ti, tj, t_leave_fx;
+  };
+  struct RaySpan {  // what a cell's carve needs
+    float oz, seg_dz, pz;
+    double t_stop;
+    RayLine line;
+  };
+  struct RayWalk {
+    int64_t n, di_fx, dj_fx, z0_fx, dz_q, pz_fx, t_stop_fx, pad_fx;
+    int step_i, step_j;
+    RaySpan span;
+  };
+  TilePlace enter_tile(int64_t i, int64_t j, int step_i, int step_j, int64_t ni_fx, int64_t nj_fx, int64_t di_fx,
+                       int64_t dj_fx);
+  template <bool kRising>
+  TilePlace walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx, TilePlace tile);
+  void carve_span(Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, bool end_cell, const RaySpan& r);
   float vertical_radius_ = 0.0125f;
   void add_point(Cell& c, float px, float py, float pz, float variance);
   void fuse_block(Cell& c, const Block& incoming);
