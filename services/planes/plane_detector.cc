@@ -237,6 +237,33 @@ class NormalIndex {
   mutable std::vector<uint8_t> flag_;  // scratch for putting inliers in block order
 };
 
+// The k-th smallest of v (what nth_element leaves at k), v left as it is: a histogram pass finds
+// the bin that holds rank k (bins are monotone in the value), nth_element runs on that bin alone.
+double kth_smallest(const std::vector<double>& v, size_t k) {
+  thread_local std::vector<double> scratch;
+  if (v.size() < 128) {
+    scratch.assign(v.begin(), v.end());
+    std::nth_element(scratch.begin(), scratch.begin() + long(k), scratch.end());
+    return scratch[k];
+  }
+  const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
+  const double lo = *mn, hi = *mx;
+  if (!(hi > lo)) return lo;
+  constexpr int kBins = 512;
+  const double scale = kBins / (hi - lo);
+  auto bin = [&](double x) { return std::min(kBins - 1, int((x - lo) * scale)); };
+  int count[kBins] = {};
+  for (double x : v) ++count[bin(x)];
+  size_t below = 0;
+  int b = 0;
+  while (below + size_t(count[b]) <= k) below += size_t(count[b++]);
+  scratch.clear();
+  for (double x : v)
+    if (bin(x) == b) scratch.push_back(x);
+  std::nth_element(scratch.begin(), scratch.begin() + long(k - below), scratch.end());
+  return scratch[k - below];
+}
+
 // Least-squares plane through the blocks' points (vertical blocks: bottom, middle, top).
 bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members, Eigen::Vector3d& point,
                Eigen::Vector3d& normal) {
@@ -309,10 +336,7 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
       Eigen::Vector3d n = normals[k].dot(normal) < 0 ? Eigen::Vector3d(-normals[k]) : normals[k];
       for (int a = 0; a < 3; ++a) comp[a].push_back(n[a]);
     }
-    auto median_of = [](std::vector<double>& v) {
-      std::nth_element(v.begin(), v.begin() + long(v.size() / 2), v.end());
-      return v[v.size() / 2];
-    };
+    auto median_of = [](std::vector<double>& v) { return kth_smallest(v, v.size() / 2); };
     Eigen::Vector3d nm(median_of(comp[0]), median_of(comp[1]), median_of(comp[2]));
     if (nm.norm() > 0.5) {
       nm.normalize();
