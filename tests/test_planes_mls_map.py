@@ -19,6 +19,7 @@ pytestmark = pytest.mark.skipif(not paths.binary("tiltmap-mls-map").exists(), re
 
 
 def mls_checkpoint(tmp_path, scene, noise):
+    """The map server's map of one simulated sweep of the scene (its --replay), as a checkpoint."""
     sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
     import mls_eval  # the map stage's own sweep log writer and replay driver
     _, clouds = mls_eval.sweep_clouds(scene, noise_scale=noise, seed=3)
@@ -31,6 +32,16 @@ def mls_checkpoint(tmp_path, scene, noise):
 
 @pytest.mark.parametrize("scene_name,noise", [("office", 0.0), ("corridor", 0.0), ("office", 1.0)])
 def test_planes_of_an_mls_map_snapshot(tmp_path, scene_name, noise):
+    j, stderr = judged_planes(tmp_path, scene_name, noise)
+    assert j["major"] >= 4, j
+    assert not j["missed"], f"true faces not found: {j['missed']}\n{stderr}"
+    assert not j["false"], f"planes matching no true face: {j['false']}\n{stderr}"
+    assert not j["mislabelled"], j["mislabelled"]
+    assert {"floor", "wall"} <= {f["truth"] for f in j["found"]}
+    if scene_name == "office":
+        assert any(f["face"] == "table_top" and f["label"] == "table" for f in j["found"])
+
+def judged_planes(tmp_path, scene_name, noise):
     scene = Scene.load(paths.SCENES / f"{scene_name}.json")
     ck = mls_checkpoint(tmp_path, scene, noise)
     body, _ = mls_io.read_checkpoint(ck)
@@ -42,12 +53,33 @@ def test_planes_of_an_mls_map_snapshot(tmp_path, scene_name, noise):
                         "--set", f"planes.robot_laser_height={scene.h0 * 1000}"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    planes = pio.read_planes_json(out)
-    j = pio.judge(scene, blocks, planes)
-    assert j["major"] >= 4, j
-    assert not j["missed"], f"true faces not found: {j['missed']}\n{r.stderr}"
-    assert not j["false"], f"planes matching no true face: {j['false']}\n{r.stderr}"
+    return pio.judge(scene, blocks, pio.read_planes_json(out)), r.stderr
+
+
+@pytest.fixture(scope="module")
+def noisy_corridor(tmp_path_factory):
+    return judged_planes(tmp_path_factory.mktemp("noisy_corridor"), "corridor", 1.0)
+
+
+# The noisy corridor's stairs (issue 6, left open): the range noise at grazing incidence spreads
+# the far tread's and the landing's hits along the beams, so their patches lie on streaks through
+# the sensor (the far tread's normals come out 20 deg from vertical, past max_angle, so no
+# horizontal candidate can gather them; the landing comes out tilted 5 deg).
+STAIRS = {"stairs_tread1", "stair_landing"}
+
+
+def test_planes_of_the_noisy_corridor_but_its_stairs(noisy_corridor):
+    """Every other true face of the noisy corridor map is found (<= 2 deg, <= 2 cm) and labelled
+    right; at most the one tilted plane of the stairs matches no face."""
+    j, stderr = noisy_corridor
+    missed = {m[0] for m in j["missed"]}
+    assert missed <= STAIRS, f"true faces not found: {j['missed']}\n{stderr}"
+    assert {"floor_0_0", "wall_south", "wall_north", "bench", "shelf"} <= {f["face"] for f in j["found"]}, j
+    assert len(j["false"]) <= 1, f"planes matching no true face: {j['false']}\n{stderr}"
     assert not j["mislabelled"], j["mislabelled"]
-    assert {"floor", "wall"} <= {f["truth"] for f in j["found"]}
-    if scene_name == "office":
-        assert any(f["face"] == "table_top" and f["label"] == "table" for f in j["found"])
+
+
+@pytest.mark.xfail(strict=True, reason="noisy corridor stairs: hits smeared along the beams (see STAIRS)")
+def test_planes_of_the_noisy_corridor_every_face(noisy_corridor):
+    j, _ = noisy_corridor
+    assert not j["missed"] and not j["false"]

@@ -166,6 +166,42 @@ TEST(DetectPlanes, OrthogonalRoomExactAndNoisy) {
   }
 }
 
+// A noisy map's far wall is a slab several cm thick: its hits spread in depth over a few cells,
+// a column's span split into pieces.  The refit must go through its middle, not along one of its
+// thin layers (what a 4 mm consensus band does: off by cm, or tilted by degrees).
+TEST(DetectPlanes, ThickNoisyWallIsFittedThroughItsMiddle) {
+  for (uint64_t seed : {1, 2, 3, 4, 5}) {
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<double> g(0, 1);
+    BlockSet s;
+    add_patches(s, 0, 0.05, 3.95, 0.1, 3.95, [](double, double) { return 0.0; }, 0.004, rng);
+    for (double x = 0.025; x < 4.0; x += 0.05)
+      for (int layer = 0; layer < 2; ++layer)
+        for (double z0 = 0.0; z0 < 2.5; z0 += 0.5) {
+          tp::Block b;
+          b.x = float(x + 0.01 * g(rng));
+          b.y = float(0.06 * g(rng));  // a noisy far wall: +-6 cm in depth
+          b.i = cell_of(b.x);
+          b.j = cell_of(b.y);
+          b.height = float(0.3 + 0.1 * std::fabs(g(rng)));
+          b.z = float(z0 + b.height + 0.05 * g(rng));
+          b.vertical = true;
+          s.blocks.push_back(b);
+          s.truth.push_back(1);
+        }
+    tp::PlaneOptions opt;
+    tp::PlaneResult r = tp::detect_planes(s.blocks, opt);
+    SCOPED_TRACE("seed " + std::to_string(seed));
+    const tp::Plane* wall = nullptr;
+    for (const auto& p : r.planes)
+      if (std::fabs(p.normal.y()) > 0.9 && (!wall || p.inliers.size() > wall->inliers.size())) wall = &p;
+    ASSERT_NE(wall, nullptr);
+    // (with a 4 mm band: 1.7 deg and 4.6 cm off for seed 4, 1.4 deg and 6.2 cm for seed 5)
+    EXPECT_LT(angle_deg(wall->normal, Vector3d::UnitY()), 1.0);
+    EXPECT_LT(std::fabs(wall->normal.dot(wall->point)), 0.02);
+  }
+}
+
 TEST(DetectPlanes, OutliersStayLeftOver) {
   std::vector<TruePlane> truth;
   BlockSet s = room(0.004, 600, 5, truth);
