@@ -1,5 +1,6 @@
 // Plane extraction on synthetic MLS block sets with known planes (orthogonal, oblique, noisy,
 // with outliers), the corner of the thesis' figure 7.8, and the two acceptance tests.
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <map>
@@ -338,6 +339,27 @@ TEST(DetectPlanes, EmptyTinyAndNaNInputsDoNotCrash) {
   EXPECT_EQ(r.planes.size(), 5u);
   for (const auto& p : r.planes)
     for (int k : p.inliers) EXPECT_TRUE(std::isfinite(s.blocks[k].z));
+}
+
+// Cells a billion apart (a hostile or broken snapshot) take the sparse indexes, not a dense table
+// over the bounding box; the room is still found.
+TEST(DetectPlanes, FarApartCellsTakeTheSparseIndex) {
+  std::vector<TruePlane> truth;
+  BlockSet s = room(0.0, 0, 3, truth);
+  const size_t n = s.blocks.size();
+  tp::Block far = s.blocks[0];
+  far.i += 1'000'000'000;
+  far.j -= 1'000'000'000;
+  far.x += 5e7f;
+  s.blocks.push_back(far);
+  s.truth.push_back(-1);
+  tp::PlaneResult r = tp::detect_planes(s.blocks, tp::PlaneOptions{});
+  ASSERT_EQ(r.normals.size(), n + 1);
+  s.blocks.pop_back();
+  s.truth.pop_back();
+  r.normals.pop_back();
+  for (auto& p : r.planes) p.inliers.erase(std::remove(p.inliers.begin(), p.inliers.end(), int(n)), p.inliers.end());
+  expect_planes(r, truth, s);
 }
 
 TEST(CandidatesNeeded, ThesisExample) {
