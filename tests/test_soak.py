@@ -3,7 +3,7 @@
 Memory of every service sampled every 5 s (VmRSS): flat (no growth beyond the map's own, the map
 server's memory_bytes counter); no restart; the map still matches the truth at the end.
 
-`make test` runs the bounded version (1 minute, unmarked); `make soak` runs the marked one for
+`make test` runs the bounded version (3 minutes, unmarked); `make soak` runs the marked one for
 --soak-minutes (30)."""
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import pipeline_harness as H  # noqa: E402
 from tiltmap_lcm import sweep_status_t  # noqa: E402
 
 SCENE = Path(__file__).with_name("reliability") / "soak_scene.json"
-CI_MINUTES = 1.0
+CI_MINUTES = 3.0  # the issue: "a 3-minute version in make test"
 
 pytestmark = pytest.mark.skipif(bool(H.missing_stages()), reason=f"stages missing: {H.missing_stages()}")
 
@@ -97,8 +97,10 @@ def soak(bus, tmp_path, minutes: float, tag: str):
     metrics.record(f"soak.{tag}.mls_map.map_memory_slope", round(map_slope, 3), "MiB/min")
     assert sweeps >= 3 and failed == 0, (sweeps, failed)
     assert sum(restarts.values()) == 0, restarts
-    # memory flat: beyond the map's own growth, < 1 MiB/min (+ noise of a short run) per service
-    allowance = 1.0 + 4.0 / max(minutes, 1.0)
+    # memory flat: beyond the map's own growth, < 0.3 MiB/min (+ the start-up's weight in a short
+    # run) per service.  Measured over 3 min: every service <= 0.08 MiB/min; over 1 min start-up
+    # alone showed 1.8 MiB/min.
+    allowance = 0.3 + 1.5 / max(minutes, 1.0)
     grow = {n: v for n, v in slopes.items() if v > allowance + (max(map_slope, 0) if n == "mls_map" else 0)}
     # the map against the truth at the last sweep (visitors come and go: the map must follow)
     from tiltmap.snapshot import decode_snapshot
