@@ -9,6 +9,14 @@
 #include "ray_traversal.h"
 
 namespace tiltmap::mls {
+namespace {
+// floor() as an integer without libm's call (it is not inlined without SSE4.1); |v| < 2^62.
+inline int64_t floor_to_int(double v) {
+  const int64_t t = static_cast<int64_t>(v);
+  return t - (static_cast<double>(t) > v);
+}
+constexpr double kCellLimit = 1e15;  // cell coordinates beyond this are refused, never cast
+}  // namespace
 
 const char* reject_name(Reject r) {
   switch (r) {
@@ -53,12 +61,12 @@ void MlsGrid::clear() {
 }
 
 int16_t MlsGrid::to_mm_lo(double z) {
-  double v = std::floor(z * 1000.0);
-  return static_cast<int16_t>(std::clamp(v, -32767.0, 32767.0));
+  const double v = std::clamp(z * 1000.0, -32767.0, 32767.0);
+  return v == v ? static_cast<int16_t>(floor_to_int(v)) : 0;
 }
 int16_t MlsGrid::to_mm_hi(double z) {
-  double v = std::ceil(z * 1000.0);
-  return static_cast<int16_t>(std::clamp(v, -32767.0, 32767.0));
+  const double v = std::clamp(z * 1000.0, -32767.0, 32767.0);
+  return v == v ? static_cast<int16_t>(-floor_to_int(-v)) : 0;
 }
 
 // ------------------------------------------------------------------------------------ storage
@@ -181,6 +189,13 @@ void MlsGrid::refresh_band(Cell& c) const {
   c.blocks_hi_mm = static_cast<int16_t>(to_mm_hi(hi) + 1);
 }
 
+// A point only ever widens its cell's band (a Kalman mean moving inwards leaves it a little wide:
+// the band is a filter, wide is safe); carving, which can narrow it, recomputes it.
+void MlsGrid::widen_band(Cell& c, const Block& b) const {
+  c.blocks_lo_mm = std::min<int16_t>(c.blocks_lo_mm, static_cast<int16_t>(to_mm_lo(std::min(b.bottom, b.z)) - 1));
+  c.blocks_hi_mm = std::max<int16_t>(c.blocks_hi_mm, static_cast<int16_t>(to_mm_hi(std::max(b.top, b.z)) + 1));
+}
+
 // ------------------------------------------------------------------------------------ insertion
 float MlsGrid::carve_margin(float variance) const {
   return static_cast<float>(std::max(opt_.carve_margin_cells * opt_.cell_size_m,
@@ -223,9 +238,15 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const double back = len > opt_.boundary_epsilon_m ? 1.0 - opt_.boundary_epsilon_m / len : 1.0;
   const double fox = (o[0] - opt_.origin_x_m) * inv_cell_, foy = (o[1] - opt_.origin_y_m) * inv_cell_;
   const double fpx = fox + back * dx * inv_cell_, fpy = foy + back * dy * inv_cell_;
-  const int64_t ie = static_cast<int64_t>(std::floor(fpx)), je = static_cast<int64_t>(std::floor(fpy));
-  if (!in_bounds(static_cast<int64_t>(std::floor(fox)), static_cast<int64_t>(std::floor(foy))) ||
-      !in_bounds(ie, je)) {
+  // (far beyond any grid: refused before a cast to integer could overflow)
+  if (!(std::fabs(fox) < kCellLimit && std::fabs(foy) < kCellLimit && std::fabs(fpx) < kCellLimit &&
+        std::fabs(fpy) < kCellLimit)) {
+    ++stats_.rejected_bounds;
+    return Reject::kBounds;
+  }
+  const int64_t io = floor_to_int(fox), jo = floor_to_int(foy);
+  const int64_t ie = floor_to_int(fpx), je = floor_to_int(fpy);
+  if (!in_bounds(io, jo) || !in_bounds(ie, je)) {
     ++stats_.rejected_bounds;
     return Reject::kBounds;
   }
@@ -233,8 +254,8 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   // more tiles than are left is refused (a bound on the tiles it can cross, cheap to compute).
   {
     const int64_t tiles = static_cast<int64_t>(cells_.size() / kTileCells);
-    const int64_t span = std::llabs((ie >> kTileBits) - (static_cast<int64_t>(std::floor(fox)) >> kTileBits)) +
-                         std::llabs((je >> kTileBits) - (static_cast<int64_t>(std::floor(foy)) >> kTileBits)) + 1;
+    const int64_t span = std::llabs((ie >> kTileBits) - (io >> kTileBits)) +
+                         std::llabs((je >> kTileBits) - (jo >> kTileBits)) + 1;
     if (tiles + span > opt_.max_tiles && !(tile_of(ie >> kTileBits, je >> kTileBits) != kNone && span == 1)) {
       bool all_allocated = true;  // near the cap: allowed only if it stays in allocated tiles
       traverse_cells(fox, foy, fpx, fpy, [&](int64_t a, int64_t b, double, double) {
@@ -256,7 +277,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   // only at the t where the ray leaves a tile.  No end guard is needed: the segment ends
   // boundary_epsilon_m short of the hit, so every crossing it makes has t <= 1 - ε/len while the
   // next one of either axis has t >= 1, a gap far above the fixed point's rounding.
-  int64_t i = static_cast<int64_t>(std::floor(fox)), j = static_cast<int64_t>(std::floor(foy));
+  const int64_t i = io, j = jo;
   const double ddx = fpx - fox, ddy = fpy - foy;
   const double inf = std::numeric_limits<double>::infinity();
   const int step_i = ddx > 0 ? 1 : -1, step_j = ddy > 0 ? 1 : -1;
@@ -272,9 +293,9 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
   const int64_t di_fx = t_fx(delta_i), dj_fx = t_fx(delta_j);
   const double oz_mm = oz * 1000.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
-  const int64_t z0_fx = static_cast<int64_t>(std::floor(oz_mm * 1024.0 + 0.5));
+  const int64_t z0_fx = floor_to_int(oz_mm * 1024.0 + 0.5);
   const int64_t dz_q = static_cast<int64_t>(std::nearbyint(dz_mm * 1024.0));
-  const int64_t pz_fx = static_cast<int64_t>(std::floor(pz * 1000.0 * 1024.0 + 0.5));
+  const int64_t pz_fx = floor_to_int(pz * 1000.0 * 1024.0 + 0.5);
   const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
   const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
   RayWalk w;
@@ -540,7 +561,7 @@ void MlsGrid::add_point(Cell& c, float px, float py, float pz, float variance) {
     nb.next = bi;
     if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
     ++stats_.blocks_created;
-    refresh_band(c);
+    widen_band(c, nb);
     return;
   }
   // Two blocks (less than 2·cell apart) that the point joins become one.
@@ -556,7 +577,7 @@ void MlsGrid::add_point(Cell& c, float px, float py, float pz, float variance) {
   const bool was_horizontal = b.kind() == kHorizontal;
   kalman(b, px, py, pz, variance);
   if (was_horizontal && b.kind() == kVertical) ++stats_.became_vertical;
-  refresh_band(c);
+  widen_band(c, b);  // fused blocks span no more than their union: the band only widens
 }
 
 // ------------------------------------------------------------------------------------ restore, merge

@@ -217,6 +217,7 @@ class MlsGrid {
   void add_point(Cell& c, float px, float py, float pz, float variance);
   void fuse_block(Cell& c, const Block& incoming);
   void refresh_band(Cell& c) const;
+  void widen_band(Cell& c, const Block& b) const;
   static void kalman(Block& b, float px, float py, float pz, float variance);
   float carve_margin(float variance) const;
   RayLine free_line(const float o[3], const float p[3], float variance, double back, double len) const;
