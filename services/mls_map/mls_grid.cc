@@ -277,41 +277,32 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   // only at the t where the ray leaves a tile.  No end guard is needed: the segment ends
   // boundary_epsilon_m short of the hit, so every crossing it makes has t <= 1 - ε/len while the
   // next one of either axis has t >= 1, a gap far above the fixed point's rounding.
-  const int64_t i = io, j = jo;
   const double ddx = fpx - fox, ddy = fpy - foy;
   const double inf = std::numeric_limits<double>::infinity();
   const int step_i = ddx > 0 ? 1 : -1, step_j = ddy > 0 ? 1 : -1;
   const double delta_i = ddx != 0 ? 1.0 / std::fabs(ddx) : inf, delta_j = ddy != 0 ? 1.0 / std::fabs(ddy) : inf;
-  double next_i = ddx > 0 ? (static_cast<double>(i) + 1 - fox) * delta_i
-                : ddx < 0 ? (fox - static_cast<double>(i)) * delta_i : inf;
-  double next_j = ddy > 0 ? (static_cast<double>(j) + 1 - foy) * delta_j
-                : ddy < 0 ? (foy - static_cast<double>(j)) * delta_j : inf;
-  const int64_t n = std::llabs(ie - i) + std::llabs(je - j);
+  const double next_i = ddx > 0 ? (static_cast<double>(io) + 1 - fox) * delta_i
+                      : ddx < 0 ? (fox - static_cast<double>(io)) * delta_i : inf;
+  const double next_j = ddy > 0 ? (static_cast<double>(jo) + 1 - foy) * delta_j
+                      : ddy < 0 ? (foy - static_cast<double>(jo)) * delta_j : inf;
+  const int64_t n = std::llabs(ie - io) + std::llabs(je - jo);
   constexpr double kT = 4294967296.0;  // 2^32
   constexpr int64_t kFar = INT64_C(1) << 60;
   auto t_fx = [&](double t) { return std::isfinite(t) ? static_cast<int64_t>(std::min(t, 1e6) * kT + 0.5) : kFar; };
-  int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
-  const int64_t di_fx = t_fx(delta_i), dj_fx = t_fx(delta_j);
-  const double oz_mm = oz * 1000.0, dz_mm = static_cast<double>(seg_dz) * 1000.0;
-  const int64_t z0_fx = floor_to_int(oz_mm * 1024.0 + 0.5);
-  const int64_t dz_q = static_cast<int64_t>(std::nearbyint(dz_mm * 1024.0));
-  const int64_t pz_fx = floor_to_int(pz * 1000.0 * 1024.0 + 0.5);
-  const int64_t t_stop_fx = t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1;
-  const int64_t pad_fx = static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0);
-  RayWalk w;
-  w.n = n;
-  w.di_fx = di_fx;
-  w.dj_fx = dj_fx;
-  w.z0_fx = z0_fx;
-  w.dz_q = dz_q;
-  w.pz_fx = pz_fx;
-  w.t_stop_fx = t_stop_fx;
-  w.pad_fx = pad_fx;
-  w.step_i = step_i;
-  w.step_j = step_j;
-  w.span = RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, variance, back, len)};
-  const TilePlace start = enter_tile(i, j, step_i, step_j, ni_fx, nj_fx, di_fx, dj_fx);
-  const TilePlace end = dz_q >= 0 ? walk<true>(w, ni_fx, nj_fx, start) : walk<false>(w, ni_fx, nj_fx, start);
+  const int64_t ni_fx = t_fx(next_i), nj_fx = t_fx(next_j);
+  const RayWalk w{n,
+                  t_fx(delta_i),
+                  t_fx(delta_j),
+                  floor_to_int(oz * 1000.0 * 1024.0 + 0.5),                          // z0
+                  static_cast<int64_t>(std::nearbyint(seg_dz * 1000.0 * 1024.0)),    // dz
+                  floor_to_int(pz * 1000.0 * 1024.0 + 0.5),                          // pz
+                  t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1,               // t_stop
+                  static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0),  // pad
+                  step_i,
+                  step_j,
+                  RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, variance, back, len)}};
+  const TilePlace start = enter_tile(io, jo, step_i, step_j, ni_fx, nj_fx, w.di_fx, w.dj_fx);
+  const TilePlace end = w.dz_q >= 0 ? walk<true>(w, ni_fx, nj_fx, start) : walk<false>(w, ni_fx, nj_fx, start);
   {  // where the stepping ended is the hit's cell (see above)
     const std::ptrdiff_t local = end.at - end.base;
     if (end.ti * kTileSide + (local & (kTileSide - 1)) != ie || end.tj * kTileSide + (local >> kTileBits) != je)
