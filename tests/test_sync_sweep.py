@@ -251,3 +251,18 @@ def test_sync_killed_mid_sweep_reports_the_lost_request_when_restarted(bus, tmp_
         assert p2.poll() is None
     finally:
         dev.close()
+
+
+def test_sync_refuses_a_garbled_sweep_state_file(bus, tmp_path):
+    """A state file that does not parse (a torn write cannot happen: it is renamed into place, but
+    a hand-edited or foreign file can) is removed with a log line; nothing is reported for it."""
+    state = tmp_path / "sync-sweep.state"
+    state.write_bytes(b"\x00garbage \xff\n")
+    lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
+    p = spawn_sync(bus, f'sync.sweep_state_file="{state}"')
+    wait_ready(bus, lis, p)
+    time.sleep(0.5)
+    assert not state.exists()
+    assert not lis.messages["SWEEP_STATUS"]
+    assert p.poll() is None
+    assert "unreadable" in bus.log_of(p)
