@@ -201,14 +201,15 @@ def test_tiltmap_subcommands_have_help(argv, expect):
     assert expect in out.stdout
 
 
-def test_tools_and_subcommands_are_the_same_code():
+def test_tools_and_subcommands_are_the_same_code(tmp_path):
     import subprocess
-    a = subprocess.run([str(paths.REPO / "tools" / "supervise"), "check", "--only", "sync", "--var", "h0_mm=812"],
-                       capture_output=True, text=True, timeout=30)
-    b = subprocess.run([str(paths.REPO / "tiltmap"), "supervise", "check", "--only", "sync", "--var", "h0_mm=812"],
-                       capture_output=True, text=True, timeout=30)
+    # one run directory for both: the default is out/supervise-<second>, which two runs can straddle
+    args = ["check", "--only", "sync", "--run-dir", str(tmp_path), "--var", "h0_mm=812"]
+    a = subprocess.run([str(paths.REPO / "tools" / "supervise"), *args], capture_output=True, text=True, timeout=30)
+    b = subprocess.run([str(paths.REPO / "tiltmap"), "supervise", *args], capture_output=True, text=True, timeout=30)
     assert a.returncode == b.returncode == 0, a.stderr + b.stderr
     assert a.stdout == b.stdout and "robot_laser_height=812" in a.stdout
+    assert f"sync.sweep_state_file={tmp_path}/sync-sweep.state" in a.stdout
 
 
 def test_multihost_files_split_the_pipeline(tmp_path):
