@@ -14,14 +14,9 @@
 #include <tiltmap_lcm/point_cloud_t.hpp>
 
 #include "mls_grid.h"
+#include "tiltmap/cpu_time.h"
 
 namespace {
-
-double cpu_s() {
-  timespec ts;
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
 
 struct Scan {
   std::vector<tiltmap::mls::Beam> beams;
@@ -71,10 +66,10 @@ MlsResult run_mls(const std::vector<Scan>& scans, double cell, double ox, double
     o.origin_x_m = ox;
     o.origin_y_m = oy;
     tiltmap::mls::MlsGrid grid(o);
-    const double t0 = cpu_s();
+    const double t0 = tiltmap::thread_cpu_seconds();
     for (const auto& s : scans)
       for (const auto& b : s.beams) grid.insert(b.origin, b.point, b.variance);
-    const double dt = cpu_s() - t0;
+    const double dt = tiltmap::thread_cpu_seconds() - t0;
     if (dt < best.seconds) best = {dt, grid.memory_bytes(), grid.block_count()};
   }
   return best;
@@ -103,9 +98,9 @@ OctoResult run_octomap(const std::vector<Scan>& scans, double resolution, int re
   OctoResult best{1e30, 0, 0};
   for (int r = 0; r < repeats; ++r) {
     octomap::OcTree tree(resolution);
-    const double t0 = cpu_s();
+    const double t0 = tiltmap::thread_cpu_seconds();
     for (const auto& [origin, cloud] : clouds) tree.insertPointCloud(cloud, origin);
-    const double dt = cpu_s() - t0;
+    const double dt = tiltmap::thread_cpu_seconds() - t0;
     if (dt < best.seconds) best = {dt, tree.memoryUsage(), tree.getNumLeafNodes()};
   }
   return best;

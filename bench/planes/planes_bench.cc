@@ -17,6 +17,7 @@
 #include <CGAL/Shape_detection/Efficient_RANSAC.h>
 
 #include "planes_io.h"
+#include "tiltmap/cpu_time.h"
 
 namespace tp = tiltmap::planes;
 using Clock = std::chrono::steady_clock;
@@ -36,11 +37,7 @@ double ms(Clock::time_point a, Clock::time_point b) { return std::chrono::durati
 
 // This thread's CPU time (ms): on a shared machine (other builds, a VM's stolen time) the wall
 // clock says more about the neighbours than about the code; both are reported.
-double cpu_ms() {
-  timespec t{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
-  return double(t.tv_sec) * 1e3 + double(t.tv_nsec) / 1e6;
-}
+double cpu_ms() { return tiltmap::thread_cpu_seconds() * 1e3; }
 
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());

@@ -16,6 +16,7 @@
 #include <tiltmap_lcm/ptu_state_t.hpp>
 
 #include "scan_converter.h"
+#include "tiltmap/cpu_time.h"
 
 using namespace tiltmap::sync;
 
@@ -70,11 +71,7 @@ int main(int argc, char** argv) {
   auto run_on = [&](const std::vector<tiltmap_lcm::laser_scan_t>& scans, bool naive,
                     double* us_per_scan, double* beams_per_s) {
     // CPU time of this thread: on a loaded machine the wall clock would count other processes.
-    auto cpu_s = [] {
-      timespec ts;
-      clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-      return ts.tv_sec + ts.tv_nsec * 1e-9;
-    };
+    auto cpu_s = tiltmap::thread_cpu_seconds;
     size_t nscans = 0, nbeams = 0;
     const double t0 = cpu_s();
     double elapsed = 0;

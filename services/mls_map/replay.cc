@@ -8,6 +8,7 @@
 #include <vector>
 
 #include <lcm/lcm-cpp.hpp>
+#include "tiltmap/cpu_time.h"
 #include <tiltmap_lcm/point_cloud_t.hpp>
 
 #include "block_list.h"
@@ -17,13 +18,6 @@
 
 namespace tiltmap::mls {
 namespace {
-
-// CPU time of this thread (s): on a shared machine the wall clock also counts other processes.
-double thread_cpu_s() {
-  timespec ts;
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
 
 struct Scan {
   std::vector<Beam> beams;
@@ -112,10 +106,10 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
   for (const auto& s : scans) npoints += static_cast<int64_t>(s.beams.size());
 
   MlsGrid grid(options);
-  const double t0 = thread_cpu_s();
+  const double t0 = tiltmap::thread_cpu_seconds();
   for (const auto& s : scans)
     for (const Beam& b : s.beams) grid.insert(b.origin, b.point, b.variance);
-  const double seconds = thread_cpu_s() - t0;
+  const double seconds = tiltmap::thread_cpu_seconds() - t0;
   const int64_t rejected = grid.stats().rejected_nonfinite + grid.stats().rejected_variance +
                            grid.stats().rejected_bounds + grid.stats().rejected_range + grid.stats().rejected_memory;
 

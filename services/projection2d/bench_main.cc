@@ -12,6 +12,7 @@
 
 #include "nav_grid_codec.h"
 #include "projection.h"
+#include "tiltmap/cpu_time.h"
 #include "tiltmap/snapshot.h"
 
 namespace tp = tiltmap::projection2d;
@@ -35,11 +36,7 @@ int main(int argc, char** argv) {
   if (argc > 4) p.step_height_m = std::atof(argv[4]);
   tp::NavGrid g = tp::project(map, p);
   // CPU time of this thread: the figure does not depend on what else the machine runs.
-  auto cpu_s = [] {
-    timespec ts;
-    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-  };
+  auto cpu_s = tiltmap::thread_cpu_seconds;
   const double c0 = cpu_s();
   auto t0 = std::chrono::steady_clock::now();
   for (int r = 0; r < reps; ++r) tp::project_into(map, p, g);
