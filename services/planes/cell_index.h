@@ -12,18 +12,38 @@
 
 namespace tiltmap::planes {
 
+// The bounding box of the cells of n blocks (block_at(k) for k < n), and whether a dense table over
+// it is affordable: at most 4 M cells or 16 per block; beyond (a hostile snapshot) the classes below
+// hash or search instead.
+struct CellBounds {
+  int min_i = 0, max_i = -1, min_j = 0, max_j = -1;
+  bool dense = true;
+  int64_t ni() const { return int64_t(max_i) - min_i + 1; }
+  int64_t nj() const { return int64_t(max_j) - min_j + 1; }
+  template <class BlockAt>
+  static CellBounds of(size_t n, BlockAt&& block_at) {
+    CellBounds c;
+    if (n == 0) return c;
+    c.min_i = c.max_i = block_at(0).i;
+    c.min_j = c.max_j = block_at(0).j;
+    for (size_t k = 1; k < n; ++k) {
+      const Block& b = block_at(k);
+      c.min_i = std::min(c.min_i, b.i); c.max_i = std::max(c.max_i, b.i);
+      c.min_j = std::min(c.min_j, b.j); c.max_j = std::max(c.max_j, b.j);
+    }
+    c.dense = c.ni() * c.nj() <= std::max<int64_t>(4'000'000, 16 * int64_t(n));
+    return c;
+  }
+};
+
 class CellIndex {
  public:
   explicit CellIndex(const std::vector<Block>& blocks) {
     if (blocks.empty()) return;
-    min_i_ = max_i_ = blocks[0].i;
-    min_j_ = max_j_ = blocks[0].j;
-    for (const Block& b : blocks) {
-      min_i_ = std::min(min_i_, b.i); max_i_ = std::max(max_i_, b.i);
-      min_j_ = std::min(min_j_, b.j); max_j_ = std::max(max_j_, b.j);
-    }
-    int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
-    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(blocks.size()));
+    const CellBounds box = CellBounds::of(blocks.size(), [&](size_t k) -> const Block& { return blocks[k]; });
+    min_i_ = box.min_i; max_i_ = box.max_i; min_j_ = box.min_j; max_j_ = box.max_j;
+    const int64_t ni = box.ni(), nj = box.nj();
+    dense_ = box.dense;
     if (dense_) {
       ni_ = static_cast<int>(ni); nj_ = static_cast<int>(nj);
       start_.assign(size_t(ni * nj) + 1, 0);
@@ -83,14 +103,11 @@ class KindGrid {
     for (size_t k = 0; k < blocks.size(); ++k)
       if (keep(int(k))) order_.push_back(int(k));
     if (order_.empty()) return;
-    min_i_ = max_i_ = blocks[order_[0]].i;
-    min_j_ = max_j_ = blocks[order_[0]].j;
-    for (int k : order_) {
-      min_i_ = std::min(min_i_, blocks[k].i); max_i_ = std::max(max_i_, blocks[k].i);
-      min_j_ = std::min(min_j_, blocks[k].j); max_j_ = std::max(max_j_, blocks[k].j);
-    }
-    const int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
-    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(order_.size()));
+    const CellBounds box =
+        CellBounds::of(order_.size(), [&](size_t k) -> const Block& { return blocks[size_t(order_[k])]; });
+    min_i_ = box.min_i; max_i_ = box.max_i; min_j_ = box.min_j; max_j_ = box.max_j;
+    const int64_t ni = box.ni(), nj = box.nj();
+    dense_ = box.dense;
     if (dense_) {
       ni_ = int(ni);
       start_.assign(size_t(ni * nj) + 1, 0);
@@ -165,15 +182,10 @@ class CellSet {
  public:
   explicit CellSet(const std::vector<Block>& blocks) {
     if (blocks.empty()) return;
-    min_i_ = max_i_ = blocks[0].i;
-    min_j_ = max_j_ = blocks[0].j;
-    for (const Block& b : blocks) {
-      min_i_ = std::min(min_i_, b.i); max_i_ = std::max(max_i_, b.i);
-      min_j_ = std::min(min_j_, b.j); max_j_ = std::max(max_j_, b.j);
-    }
-    const int64_t ni = int64_t(max_i_) - min_i_ + 1, nj = int64_t(max_j_) - min_j_ + 1;
-    dense_ = ni * nj <= std::max<int64_t>(4'000'000, 16 * int64_t(blocks.size()));
-    if (dense_) { ni_ = ni; bits_.assign(size_t(ni * nj), 0); }
+    const CellBounds box = CellBounds::of(blocks.size(), [&](size_t k) -> const Block& { return blocks[k]; });
+    min_i_ = box.min_i; max_i_ = box.max_i; min_j_ = box.min_j; max_j_ = box.max_j;
+    dense_ = box.dense;
+    if (dense_) { ni_ = box.ni(); bits_.assign(size_t(box.ni() * box.nj()), 0); }
   }
   void insert(int64_t i, int64_t j) {
     if (dense_) {
