@@ -266,3 +266,28 @@ def test_sync_refuses_a_garbled_sweep_state_file(bus, tmp_path):
     assert not lis.messages["SWEEP_STATUS"]
     assert p.poll() is None
     assert "unreadable" in bus.log_of(p)
+
+
+def test_sync_stalled_mid_sweep_reads_its_backlog_before_judging_the_laser_silent(bus):
+    """A sync descheduled for longer than laser_timeout_s (a loaded 2-core robot computer) finds
+    the scans of the stall waiting in its socket: it must read them before its tick decides that
+    the laser went silent. (Seen in CI: a sweep FAILED "laser silent" with the laser running.)"""
+    import signal
+    lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
+    p = spawn_sync(bus)
+    wait_ready(bus, lis, p)
+    dev = FakeDevices(bus)
+    try:
+        time.sleep(0.3)
+        request(bus, 46, [0.0], init=-15.0)     # 3 s of sweep at 5 deg/s
+        lis.wait_for("SWEEP_STATUS", lambda m: m.request_id == 46 and m.state == sweep_status_t.SWEEPING
+                     and m.scans >= 3, 15)
+        p.send_signal(signal.SIGSTOP)
+        time.sleep(2.0)                         # > sync.laser_timeout_s (1.5 s)
+        p.send_signal(signal.SIGCONT)
+        done = final_status(lis, 46, 30)
+        assert done.state == sweep_status_t.DONE, done.message
+        assert done.scans >= 25, done.scans     # the stall's scans were placed, not lost
+    finally:
+        p.send_signal(signal.SIGCONT)
+        dev.close()

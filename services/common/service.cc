@@ -30,17 +30,25 @@ void Service::reject(const std::string& counter, const std::string& why) {
 
 bool Service::stop_requested() { return g_stop; }
 
+int Service::handle_one(int timeout_ms) {
+  try {
+    return lcm_->handleTimeout(timeout_ms);
+  } catch (const std::exception& e) {
+    // A handler that let an exception out (a message that decodes but lies): count it, keep serving.
+    reject("handler_exceptions", std::string("a message handler failed: ") + e.what());
+    return 1;
+  }
+}
+
 int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
   heartbeat_->maybe_publish(wall_utime(), true);
   while (!g_stop) {
-    int r;
-    try {
-      r = lcm_->handleTimeout(tick_ms);
-    } catch (const std::exception& e) {
-      // A handler that let an exception out (a message that decodes but lies): count it, keep serving.
-      reject("handler_exceptions", std::string("a message handler failed: ") + e.what());
-      continue;
-    }
+    int r = handle_one(tick_ms);
+    // Drain what is already waiting before the tick looks at the clock: after a stall (the
+    // process descheduled, a slow handler) the tick would otherwise judge "no LASER_SCAN for
+    // 1.5 s" with the scans sitting unread in the socket. Bounded, so a flood cannot starve it.
+    const int64_t drain_until = wall_utime() + int64_t{tick_ms} * 1000;
+    while (r > 0 && !g_stop && wall_utime() < drain_until) r = handle_one(0);
     if (r < 0) {
       if (g_stop || errno == EINTR) continue;  // a signal interrupted the wait
       log_error("LCM receive failed; stopping");

@@ -63,6 +63,9 @@ class Service {
   static bool stop_requested();
 
  private:
+  // One handleTimeout(timeout_ms); a handler's exception is counted and reads as "handled one".
+  int handle_one(int timeout_ms);
+
   std::string name_;
   Config config_;
   std::unique_ptr<lcm::LCM> lcm_;
