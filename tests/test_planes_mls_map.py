@@ -62,20 +62,22 @@ def noisy_corridor(tmp_path_factory):
 
 
 # The noisy corridor's stairs (issue 6, left open): the range noise at grazing incidence spreads
-# the far tread's and the landing's hits along the beams, so their patches lie on streaks through
-# the sensor (the far tread's normals come out 20 deg from vertical, past max_angle, so no
-# horizontal candidate can gather them; the landing comes out tilted 5 deg).
-STAIRS = {"stairs_tread1", "stair_landing"}
+# the far tread's hits along the beams.  Its visible strip (the nosing in front hides the rest) is
+# narrower than that smear, so its patches lie on streaks through the sensor and every normal
+# there comes out 20 deg from vertical, past max_angle: no horizontal candidate can gather them.
+# (The landing used to be lost too: the streaks of all the treads make one slab through the
+# sensor, refused as a fan, and the refusal retired the landing's blocks it crossed.)
+STAIRS = {"stairs_tread1"}
 
 
 def test_planes_of_the_noisy_corridor_but_its_stairs(noisy_corridor):
-    """Every other true face of the noisy corridor map is found (<= 2 deg, <= 2 cm) and labelled
-    right; at most the one tilted plane of the stairs matches no face."""
+    """Every other true face of the noisy corridor map, the landing 5.5 m away included, is found
+    (<= 2 deg, <= 2 cm) and labelled right; no plane matches no face."""
     j, stderr = noisy_corridor
     missed = {m[0] for m in j["missed"]}
     assert missed <= STAIRS, f"true faces not found: {j['missed']}\n{stderr}"
     assert {"floor_0_0", "wall_south", "wall_north", "bench", "shelf"} <= {f["face"] for f in j["found"]}, j
-    assert len(j["false"]) <= 1, f"planes matching no true face: {j['false']}\n{stderr}"
+    assert not j["false"], f"planes matching no true face: {j['false']}\n{stderr}"
     assert not j["mislabelled"], j["mislabelled"]
 
 

@@ -30,6 +30,7 @@ struct Candidate {
   bool vertical = false;
   int64_t count = 0;    // its score: inliers when it was drawn
   int64_t similar = 0;  // unassigned blocks of its kind with a normal within max_angle
+  bool refined = false;  // its plane was refitted on its inliers and scored again (see below)
 };
 
 // The unassigned blocks of one kind, bucketed by normal for scoring (issue 6: score only the
@@ -591,11 +592,12 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   std::vector<char> lonely(size_t(n), 0);
 
   // The tilt axis; the scan centre turns around it 0.11 m away (DESIGN §4).
-  auto through_sensor = [&](const Plane& p) {
+  auto passes_sensor = [&](const Eigen::Vector3d& point, const Eigen::Vector3d& normal) {
     if (!std::isfinite(opt.sensor_x_m) || !std::isfinite(opt.sensor_y_m)) return false;
     Eigen::Vector3d sensor(opt.sensor_x_m, opt.sensor_y_m, opt.sensor_height_m);
-    return std::fabs(p.normal.dot(sensor - p.point)) < opt.fan_distance_m;
+    return std::fabs(normal.dot(sensor - point)) < opt.fan_distance_m;
   };
+  auto through_sensor = [&](const Plane& p) { return passes_sensor(p.point, p.normal); };
   std::vector<Candidate> live;
   std::vector<int> near;
   int64_t fruitless_draws = 0;
@@ -639,6 +641,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     c.normal = (n0 + n1 + n2).normalized();
     for (int b : {b0, b1, b2})
       if (std::fabs(c.normal.dot(centres[b] - c.point)) > eps) return false;  // not one plane
+    // Through the sensor: a scan line's fan, or the streaks range noise draws along the beams
+    // (the blocks of a far, grazed surface: the corridor's landing).  Never a surface; refused
+    // before it can win and retire the surface's blocks with it.
+    if (passes_sensor(c.point, c.normal)) { ++result.fan_candidates; return false; }
     pools[c.vertical ? 1 : 0].score(c.point, c.normal, eps, cos_max, nullptr, c.count, c.similar);
     ++result.candidates;
     live.push_back(std::move(c));
@@ -653,11 +659,31 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     }
     if (made == 0 && fruitless_draws > 2000) break;  // nothing left that can make a plane
     if (live.empty()) continue;
-    size_t best = 0;
-    for (size_t c = 1; c < live.size(); ++c)
-      if (live[c].count > live[best].count ||
-          (live[c].count == live[best].count && live[c].similar < live[best].similar))
-        best = c;
+    auto best_of = [&]() {
+      size_t b = 0;
+      for (size_t c = 1; c < live.size(); ++c)
+        if (live[c].count > live[b].count || (live[c].count == live[b].count && live[c].similar < live[b].similar))
+          b = c;
+      return b;
+    };
+    size_t best = best_of();
+    // Local optimisation (Chum, Matas & Kittler 2003, LO-RANSAC): the round's best candidate is
+    // refitted by least squares on its inliers and scored again, once.  Three blocks' normals fix
+    // a plane only as well as those normals are: on a sparse, noisy surface (a landing 5 m away,
+    // one hit per patch) they lean a few degrees, the tilted slab holds fewer than tau blocks and
+    // the surface would never be accepted; its refit holds them all.
+    while (!live[best].refined && 2 * live[best].count >= tau) {
+      Candidate& c = live[best];
+      c.refined = true;
+      Eigen::Vector3d p = c.point, nn = c.normal;
+      pools[c.vertical ? 1 : 0].score(c.point, c.normal, eps, cos_max, &near, c.count, c.similar);
+      if (fit_plane(blocks, near, p, nn)) {
+        int64_t count = 0, similar = 0;
+        pools[c.vertical ? 1 : 0].score(p, nn, eps, cos_max, nullptr, count, similar);
+        if (count > c.count && !passes_sensor(p, nn)) { c.point = p; c.normal = nn; c.count = count; c.similar = similar; }
+      }
+      best = best_of();
+    }
     const double s = double(live.size());
     const double all = double(open.size());
     double n_ref = opt.similar_normal_test ? double(live[best].similar) : all;
@@ -696,8 +722,17 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     }
     if (through_sensor(plane)) {
       // The fan of a scan line, not a surface: its blocks retire (left over, never drawn again).
+      // Only those whose own normal is the fan's (within max_angle / 2): a fan's slab also
+      // crosses the surfaces it was drawn through (the corridor's stairs, whose nosings line up
+      // with the sensor, and the landing below them), and their blocks are not the fan's.  When
+      // that leaves most of the fan in the pool, all of it goes, or it would be drawn again.
       ++result.fans_refused;
-      for (int k : members) assigned[k] = 2;
+      const double cos_fan = std::cos(0.5 * opt.max_angle_rad);
+      size_t retired = 0;
+      for (int k : members) retired += std::fabs(normals[k].dot(plane.normal)) >= cos_fan;
+      const bool all_of_it = 2 * retired < members.size();
+      for (int k : members)
+        if (all_of_it || std::fabs(normals[k].dot(plane.normal)) >= cos_fan) assigned[k] = 2;
       live.clear();
       rebuild();
       continue;

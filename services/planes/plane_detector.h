@@ -72,6 +72,7 @@ struct PlaneResult {
   int64_t candidates = 0;              // candidates generated
   int64_t draws = 0;                   // random first blocks drawn (some give no candidate)
   int64_t fans_refused = 0;            // accepted candidates refused as a scan line's fan
+  int64_t fan_candidates = 0;          // candidates refused as soon as drawn (through the sensor)
   double normals_ms = 0, ransac_ms = 0;  // informative only (never part of the output messages)
 };
 
