@@ -219,11 +219,30 @@ def test_overload_drops_the_oldest_and_counts(bus, tmp_path, office_clouds):
         for d in data:
             bus.publish("POINTS", d)
             sent += 1
-    c = heartbeat(listener, lambda c: c.get("queue_scans", 1) == 0 and c.get("scans_in", 0) > 0, timeout=20)
+    # The burst is over when two heartbeats in a row show the same scans in and dropped (the first
+    # one with an empty queue can come in the middle of the burst, when a loaded machine
+    # deschedules the publisher and the server catches up).
+    settled = lambda c: (c.get("scans_in", 0), c.get("scans_dropped_overload", 0))
+    deadline = time.monotonic() + 30
+    while True:
+        with listener.cond:
+            hbs = [dict(zip(m.counter_names, m.counter_values)) for m in listener.messages["HEARTBEAT"]
+                   if m.name == "mls_map"]
+        if len(hbs) >= 2 and hbs[-1].get("queue_scans", 1) == 0 and hbs[-1].get("scans_in", 0) > 0 \
+                and settled(hbs[-1]) == settled(hbs[-2]):
+            c = hbs[-1]
+            break
+        assert time.monotonic() < deadline, hbs[-1:]
+        time.sleep(0.1)
     assert c["scans_dropped_overload"] > 0, c
     assert c["points_dropped_overload"] >= c["scans_dropped_overload"] * min(x.npoints for x in clouds)
+    # Every scan either went in or was counted as dropped (the kernel may lose some of a burst
+    # from the socket's buffer too: then fewer are accounted for, never more).
     assert c["scans_in"] + c["scans_dropped_overload"] <= sent
-    assert c["points_in"] == sum(x.npoints for x in clouds) * 0 + c["points_in"]  # counted, not lost
+    total_points = 4 * sum(x.npoints for x in clouds)
+    assert c["points_in"] + c["points_dropped_overload"] <= total_points
+    if c["scans_in"] + c["scans_dropped_overload"] == sent:
+        assert c["points_in"] + c["points_dropped_overload"] == total_points, c
     assert c["points_inserted"] > 0
 
 
