@@ -122,10 +122,27 @@ int main(int argc, char** argv) {
     return 2;
   }
   const double ns = static_cast<double>(scans.size()), np = static_cast<double>(n);
-  auto mls = run_mls(scans, 0.05, ox, oy, 5);
-  auto mls25 = run_mls(scans, 0.025, ox, oy, 3);
-  auto octo = run_octomap(scans, 0.05, 2);
-  auto octo25 = run_octomap(scans, 0.025, 1);
+  // Interleaved rounds (MLS, then OctoMap, on the same points) so that both see the same state of
+  // the machine (this VM's speed drifts by 2x over a day and with its neighbours' load); the best
+  // of each, and the median of the rounds' own ratios.
+  auto rounds = [&](double cell, int n, MlsResult& mls_best, OctoResult& octo_best) {
+    std::vector<double> ratios;
+    mls_best = {1e30, 0, 0};
+    octo_best = {1e30, 0, 0};
+    for (int r = 0; r < n; ++r) {
+      const MlsResult m = run_mls(scans, cell, ox, oy, 2);
+      const OctoResult o = run_octomap(scans, cell, 1);
+      ratios.push_back(o.seconds / m.seconds);
+      if (m.seconds < mls_best.seconds) mls_best = m;
+      if (o.seconds < octo_best.seconds) octo_best = o;
+    }
+    std::sort(ratios.begin(), ratios.end());
+    return ratios[ratios.size() / 2];
+  };
+  MlsResult mls, mls25;
+  OctoResult octo, octo25;
+  const double median_ratio = rounds(0.05, 3, mls, octo);
+  const double median_ratio25 = rounds(0.025, 1, mls25, octo25);
   std::printf("mls.bench_scans: %zu scans\n", scans.size());
   std::printf("mls.bench_points: %zu points\n", n);
   std::printf("mls.points_per_s: %.0f points/s\n", np / mls.seconds);
@@ -140,5 +157,7 @@ int main(int argc, char** argv) {
   std::printf("octomap.us_per_scan_25mm: %.1f us\n", octo25.seconds * 1e6 / ns);
   std::printf("mls.speedup_vs_octomap: %.1f x\n", octo.seconds / mls.seconds);
   std::printf("mls.speedup_vs_octomap_25mm: %.1f x\n", octo25.seconds / mls25.seconds);
+  std::printf("mls.speedup_vs_octomap_median_round: %.1f x\n", median_ratio);
+  std::printf("mls.speedup_vs_octomap_25mm_round: %.1f x\n", median_ratio25);
   return 0;
 }

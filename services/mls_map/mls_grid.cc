@@ -297,7 +297,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
                   static_cast<int64_t>(std::nearbyint(seg_dz * 1000.0 * 1024.0)),    // dz
                   floor_to_int(pz * 1000.0 * 1024.0 + 0.5),                          // pz
                   t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1,               // t_stop
-                  static_cast<int64_t>((opt_.cell_size_m * 1000.0 / 8.0 + 1.0) * 1024.0),  // pad
+                  static_cast<int32_t>(std::ceil(opt_.cell_size_m * 1000.0 / 8.0)) + 2,    // pad_mm
                   step_i,
                   step_j,
                   RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, variance, back, len)}};
@@ -352,18 +352,26 @@ void MlsGrid::carve_span(Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, bool en
 template <bool kRising>
 MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx, TilePlace tile) {
   constexpr int64_t kT_fx = INT64_C(1) << 32;
-  const std::ptrdiff_t move_i = w.step_i, move_j = static_cast<std::ptrdiff_t>(w.step_j) * kTileSide;
+  // The step to the next cell, in bytes: move_j, plus move_diff when along i (the mask below).
+  const std::ptrdiff_t move_i = static_cast<std::ptrdiff_t>(w.step_i) * std::ptrdiff_t{sizeof(Cell)};
+  const std::ptrdiff_t move_j = static_cast<std::ptrdiff_t>(w.step_j) * kTileSide * std::ptrdiff_t{sizeof(Cell)};
+  const std::ptrdiff_t move_diff = move_i - move_j;
   const int64_t di_fx = w.di_fx, dj_fx = w.dj_fx, z0_fx = w.z0_fx, dz_q = w.dz_q;
-  const int64_t t_stop_fx = w.t_stop_fx, pad_fx = w.pad_fx;
+  const int64_t t_stop_fx = w.t_stop_fx;
+  const int32_t pad_mm = w.pad_mm;
   Cell* cells = cells_.data();
-  int64_t t_enter_fx = 0, z_enter_fx = z0_fx;
-  auto visit = [&](Cell& c, int64_t t_exit_fx, int64_t zmin_fx, int64_t zmax_fx, bool end_cell) {
-    // Unconditional stores: whether a beam widens a cell's band is a coin toss.
-    c.observed_lo_mm = static_cast<int16_t>(std::min<int>(static_cast<int>(zmin_fx >> 10), c.observed_lo_mm));
-    c.observed_hi_mm = static_cast<int16_t>(std::max<int>(static_cast<int>(zmax_fx >> 10) + 1, c.observed_hi_mm));
-    if (c.head != kNone && t_enter_fx < t_stop_fx &&
-        zmax_fx + pad_fx >= static_cast<int64_t>(c.blocks_lo_mm) * 1024 &&
-        zmin_fx - pad_fx <= static_cast<int64_t>(c.blocks_hi_mm) * 1024)
+  char* at = reinterpret_cast<char*>(cells + tile.at);  // the cell the ray is in
+  int64_t t_enter_fx = 0;
+  int32_t z_enter_mm = static_cast<int32_t>(z0_fx >> 10);
+  // One cell's visit, heights floored to mm (an arithmetic shift by 10).  Unconditional stores:
+  // whether a beam widens a cell's band is a coin toss.  The blocks' band is tested in mm too: a
+  // floor loses under 1 mm, pad_mm has 2 to spare, so the test passes whenever the exact one
+  // would (carve_span then decides exactly).  An empty cell's band (INT16_MAX..INT16_MIN) fails
+  // it for any height within max_abs_z_m, so no test of c.head is needed.
+  auto visit = [&](Cell& c, int64_t t_exit_fx, int32_t lo_mm, int32_t hi_mm, bool end_cell) {
+    c.observed_lo_mm = static_cast<int16_t>(std::min<int32_t>(lo_mm, c.observed_lo_mm));
+    c.observed_hi_mm = static_cast<int16_t>(std::max<int32_t>(hi_mm + 1, c.observed_hi_mm));
+    if (hi_mm + pad_mm >= c.blocks_lo_mm && lo_mm - pad_mm <= c.blocks_hi_mm && t_enter_fx < t_stop_fx)
       carve_span(c, t_enter_fx, t_exit_fx, end_cell, w.span);  // touches blocks only: cells_ stays
   };
   for (int64_t k = w.n; k > 0; --k) {
@@ -371,26 +379,30 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
     // compiler does not make it a branch (it did: a million mispredictions a sweep).
     const int64_t m = -static_cast<int64_t>(ni_fx <= nj_fx);
     const int64_t t_exit_fx = (ni_fx & m) | (nj_fx & ~m);
-    const int64_t z_exit_fx = z0_fx + ((t_exit_fx * dz_q) >> 32);  // t_exit < 1: no overflow
+    const int32_t z_exit_mm = static_cast<int32_t>((z0_fx + ((t_exit_fx * dz_q) >> 32)) >> 10);  // t_exit < 1
+    Cell& c = *reinterpret_cast<Cell*>(at);
     if constexpr (kRising)
-      visit(cells[tile.at], t_exit_fx, z_enter_fx, z_exit_fx, false);
+      visit(c, t_exit_fx, z_enter_mm, z_exit_mm, false);
     else
-      visit(cells[tile.at], t_exit_fx, z_exit_fx, z_enter_fx, false);
+      visit(c, t_exit_fx, z_exit_mm, z_enter_mm, false);
     t_enter_fx = t_exit_fx;
-    z_enter_fx = z_exit_fx;
+    z_enter_mm = z_exit_mm;
     ni_fx += di_fx & m;
     nj_fx += dj_fx & ~m;
     if (__builtin_expect(t_exit_fx != tile.t_leave_fx, 1)) {
-      tile.at += (move_i & m) | (move_j & ~m);
+      at += move_j + (move_diff & m);
     } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
-      const std::ptrdiff_t local = tile.at - tile.base;
+      const std::ptrdiff_t local = (reinterpret_cast<Cell*>(at) - cells) - tile.base;
       const int64_t ci = tile.ti * kTileSide + (local & (kTileSide - 1)) + (m ? w.step_i : 0);
       const int64_t cj = tile.tj * kTileSide + (local >> kTileBits) + (m ? 0 : w.step_j);
       tile = enter_tile(ci, cj, w.step_i, w.step_j, ni_fx, nj_fx, di_fx, dj_fx);  // may allocate
       cells = cells_.data();
+      at = reinterpret_cast<char*>(cells + tile.at);
     }
   }
-  visit(cells[tile.at], kT_fx, std::min(z_enter_fx, w.pz_fx), std::max(z_enter_fx, w.pz_fx), true);
+  tile.at = reinterpret_cast<Cell*>(at) - cells;
+  const int32_t p_mm = static_cast<int32_t>(w.pz_fx >> 10);
+  visit(cells[tile.at], kT_fx, std::min(z_enter_mm, p_mm), std::max(z_enter_mm, p_mm), true);
   return tile;
 }
 

@@ -204,7 +204,8 @@ class MlsGrid {
     RayLine line;
   };
   struct RayWalk {
-    int64_t n, di_fx, dj_fx, z0_fx, dz_q, pz_fx, t_stop_fx, pad_fx;
+    int64_t n, di_fx, dj_fx, z0_fx, dz_q, pz_fx, t_stop_fx;
+    int32_t pad_mm;  // the hole's half height, rounded up, + 2 mm for the floors to mm (see walk)
     int step_i, step_j;
     RaySpan span;
   };
