@@ -352,10 +352,9 @@ void MlsGrid::carve_span(Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, bool en
 template <bool kRising>
 MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx, TilePlace tile) {
   constexpr int64_t kT_fx = INT64_C(1) << 32;
-  // The step to the next cell, in bytes: move_j, plus move_diff when along i (the mask below).
+  // The step to the next cell, in bytes.
   const std::ptrdiff_t move_i = static_cast<std::ptrdiff_t>(w.step_i) * std::ptrdiff_t{sizeof(Cell)};
   const std::ptrdiff_t move_j = static_cast<std::ptrdiff_t>(w.step_j) * kTileSide * std::ptrdiff_t{sizeof(Cell)};
-  const std::ptrdiff_t move_diff = move_i - move_j;
   const int64_t di_fx = w.di_fx, dj_fx = w.dj_fx, z0_fx = w.z0_fx, dz_q = w.dz_q;
   const int64_t t_stop_fx = w.t_stop_fx;
   const int32_t pad_mm = w.pad_mm;
@@ -375,10 +374,12 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
       carve_span(c, t_enter_fx, t_exit_fx, end_cell, w.span);  // touches blocks only: cells_ stays
   };
   for (int64_t k = w.n; k > 0; --k) {
-    // Along i or j is a coin toss on diagonal rays: chosen by a mask (all ones: along i), so the
-    // compiler does not make it a branch (it did: a million mispredictions a sweep).
-    const int64_t m = -static_cast<int64_t>(ni_fx <= nj_fx);
-    const int64_t t_exit_fx = (ni_fx & m) | (nj_fx & ~m);
+    // Along i or j is a coin toss on diagonal rays: no branch may depend on it.  GCC makes the
+    // choices of t_exit and of the step conditional moves, but the two sums branches (1.6 M
+    // mispredictions a sweep, cachegrind): those take the mask (all ones: along i).
+    const bool along_i = ni_fx <= nj_fx;
+    const int64_t m = -static_cast<int64_t>(along_i);
+    const int64_t t_exit_fx = along_i ? ni_fx : nj_fx;
     const int32_t z_exit_mm = static_cast<int32_t>((z0_fx + ((t_exit_fx * dz_q) >> 32)) >> 10);  // t_exit < 1
     Cell& c = *reinterpret_cast<Cell*>(at);
     if constexpr (kRising)
@@ -390,7 +391,7 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
     ni_fx += di_fx & m;
     nj_fx += dj_fx & ~m;
     if (__builtin_expect(t_exit_fx != tile.t_leave_fx, 1)) {
-      at += move_j + (move_diff & m);
+      at += along_i ? move_i : move_j;
     } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
       const std::ptrdiff_t local = (reinterpret_cast<Cell*>(at) - cells) - tile.base;
       const int64_t ci = tile.ti * kTileSide + (local & (kTileSide - 1)) + (m ? w.step_i : 0);
