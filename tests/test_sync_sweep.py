@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from test_sync_common import (DEG, REPO, make_motion, make_scan, make_state, now_us, spawn_sync,
+from test_sync_common import (DEG, REPO, counters, make_motion, make_scan, make_state, now_us, spawn_sync,
                               sync_binary, wait_ready)
 from tiltmap_lcm import (error_t, heartbeat_t, point_cloud_t, ptu_command_t, sweep_request_t,
                          sweep_status_t)
@@ -268,10 +268,11 @@ def test_sync_refuses_a_garbled_sweep_state_file(bus, tmp_path):
     assert "unreadable" in bus.log_of(p)
 
 
-def test_sync_stalled_mid_sweep_reads_its_backlog_before_judging_the_laser_silent(bus):
-    """A sync descheduled for longer than laser_timeout_s (a loaded 2-core robot computer) finds
-    the scans of the stall waiting in its socket: it must read them before its tick decides that
-    the laser went silent. (Seen in CI: a sweep FAILED "laser silent" with the laser running.)"""
+def test_sync_stalled_mid_sweep_does_not_count_the_stall_as_silence(bus):
+    """A sync descheduled for longer than laser_timeout_s (a loaded 2-core robot computer; here
+    SIGSTOP for 2 s) gets the scans of the stall only after it resumes (LCM's receive thread hands
+    them over then): the time it did not run must not count as the laser's silence.  (Seen in CI:
+    a sweep FAILED "laser silent" with the laser running.)"""
     import signal
     lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
     p = spawn_sync(bus)
@@ -286,8 +287,10 @@ def test_sync_stalled_mid_sweep_reads_its_backlog_before_judging_the_laser_silen
         time.sleep(2.0)                         # > sync.laser_timeout_s (1.5 s)
         p.send_signal(signal.SIGCONT)
         done = final_status(lis, 46, 30)
-        assert done.state == sweep_status_t.DONE, done.message
+        assert done.state == sweep_status_t.DONE, (done.message, bus.log_of(p)[-2000:])
         assert done.scans >= 25, done.scans     # the stall's scans were placed, not lost
+        hb = lis.wait_for("HEARTBEAT", lambda m: m.name == "sync" and counters(m).get("stalls", 0) >= 1, 5)
+        assert counters(hb)["stalls"] == 1, counters(hb)
     finally:
         p.send_signal(signal.SIGCONT)
         dev.close()

@@ -40,6 +40,12 @@ int Service::handle_one(int timeout_ms) {
   }
 }
 
+int Service::drain_pending(int max_messages) {
+  int handled = 0;
+  while (handled < max_messages && !g_stop && handle_one(0) > 0) ++handled;
+  return handled;
+}
+
 int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
   heartbeat_->maybe_publish(wall_utime(), true);
   while (!g_stop) {

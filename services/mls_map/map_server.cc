@@ -12,6 +12,10 @@
 #include "tiltmap/snapshot.h"
 
 namespace tiltmap::mls {
+namespace {
+// Longest a tick inserts before it lets the heartbeat and the periodic snapshot out (µs).
+constexpr int64_t kInsertBudgetUs = 100000;
+}  // namespace
 
 Options options_from_config(const Config& c) {
   Options o;
@@ -334,18 +338,20 @@ void MapServer::update_gauges() {
 
 void MapServer::tick(int64_t now) {
   // Keep the socket drained (the queue, not the kernel buffer, decides what is dropped), then
-  // insert one scan at a time.
-  while (svc_.lcm().handleTimeout(0) > 0) {
-  }
+  // insert one scan at a time, for at most insert_budget: under overload the queue never
+  // empties, and a tick that waited for it would stop the heartbeats, the periodic snapshots
+  // and the drop counts from going out (the load test caught it on a loaded machine).
+  svc_.drain_pending();
+  const int64_t budget_end = wall_utime() + kInsertBudgetUs;
   while (!queue_.empty()) {
     tiltmap_lcm::point_cloud_t cloud = std::move(queue_.front());
     queue_.pop_front();
     insert_cloud(cloud);
-    while (svc_.lcm().handleTimeout(0) > 0) {
-    }
+    svc_.drain_pending();
+    if (wall_utime() >= budget_end) break;
   }
   // End of a sweep: its points are all in (the queue is empty), publish.
-  while (!sweeps_done_.empty()) {
+  while (queue_.empty() && !sweeps_done_.empty()) {
     sweeps_done_.pop_front();
     publish_snapshot(0, nullptr);
     changed_since_snapshot_ = false;

@@ -360,37 +360,36 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
   const int32_t pad_mm = w.pad_mm;
   Cell* cells = cells_.data();
   char* at = reinterpret_cast<char*>(cells + tile.at);  // the cell the ray is in
-  int64_t t_enter_fx = 0;
-  int32_t z_enter_mm = static_cast<int32_t>(z0_fx >> 10);
   // One cell's visit, heights floored to mm (an arithmetic shift by 10).  Unconditional stores:
   // whether a beam widens a cell's band is a coin toss.  The blocks' band is tested in mm too: a
   // floor loses under 1 mm, pad_mm has 2 to spare, so the test passes whenever the exact one
   // would (carve_span then decides exactly).  An empty cell's band (INT16_MAX..INT16_MIN) fails
   // it for any height within max_abs_z_m, so no test of c.head is needed.
-  auto visit = [&](Cell& c, int64_t t_exit_fx, int32_t lo_mm, int32_t hi_mm, bool end_cell) {
+  auto visit = [&](Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, int32_t lo_mm, int32_t hi_mm, bool end_cell) {
     c.observed_lo_mm = static_cast<int16_t>(std::min<int32_t>(lo_mm, c.observed_lo_mm));
     c.observed_hi_mm = static_cast<int16_t>(std::max<int32_t>(hi_mm + 1, c.observed_hi_mm));
     if (hi_mm + pad_mm >= c.blocks_lo_mm && lo_mm - pad_mm <= c.blocks_hi_mm && t_enter_fx < t_stop_fx)
       carve_span(c, t_enter_fx, t_exit_fx, end_cell, w.span);  // touches blocks only: cells_ stays
   };
-  for (int64_t k = w.n; k > 0; --k) {
+  // One step: the cell entered at (t_in, z_in) is visited and left; where it was left comes back
+  // in (t_out, z_out).  Two steps per turn of the loop, the roles swapped, so that no copy of t
+  // and z from one cell to the next is needed.
+  auto step = [&](int64_t t_in, int32_t z_in, int64_t& t_out, int32_t& z_out) __attribute__((always_inline)) {
     // Along i or j is a coin toss on diagonal rays: no branch may depend on it.  GCC makes the
     // choices of t_exit and of the step conditional moves, but the two sums branches (1.6 M
     // mispredictions a sweep, cachegrind): those take the mask (all ones: along i).
     const bool along_i = ni_fx <= nj_fx;
     const int64_t m = -static_cast<int64_t>(along_i);
-    const int64_t t_exit_fx = along_i ? ni_fx : nj_fx;
-    const int32_t z_exit_mm = static_cast<int32_t>((z0_fx + ((t_exit_fx * dz_q) >> 32)) >> 10);  // t_exit < 1
+    t_out = along_i ? ni_fx : nj_fx;
+    z_out = static_cast<int32_t>((z0_fx + ((t_out * dz_q) >> 32)) >> 10);  // t_out < 1: no overflow
     Cell& c = *reinterpret_cast<Cell*>(at);
     if constexpr (kRising)
-      visit(c, t_exit_fx, z_enter_mm, z_exit_mm, false);
+      visit(c, t_in, t_out, z_in, z_out, false);
     else
-      visit(c, t_exit_fx, z_exit_mm, z_enter_mm, false);
-    t_enter_fx = t_exit_fx;
-    z_enter_mm = z_exit_mm;
+      visit(c, t_in, t_out, z_out, z_in, false);
     ni_fx += di_fx & m;
     nj_fx += dj_fx & ~m;
-    if (__builtin_expect(t_exit_fx != tile.t_leave_fx, 1)) {
+    if (__builtin_expect(t_out != tile.t_leave_fx, 1)) {
       at += along_i ? move_i : move_j;
     } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
       const std::ptrdiff_t local = (reinterpret_cast<Cell*>(at) - cells) - tile.base;
@@ -400,10 +399,24 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
       cells = cells_.data();
       at = reinterpret_cast<char*>(cells + tile.at);
     }
+  };
+  int64_t t_a = 0, t_b = 0;
+  int32_t z_a = static_cast<int32_t>(z0_fx >> 10), z_b = z_a;
+  int64_t k = w.n;
+  for (; k >= 2; k -= 2) {
+    step(t_a, z_a, t_b, z_b);
+    step(t_b, z_b, t_a, z_a);
   }
+  if (k) {
+    step(t_a, z_a, t_b, z_b);
+    t_a = t_b;
+    z_a = z_b;
+  }
+  const int64_t t_enter_fx = t_a;
+  const int32_t z_enter_mm = z_a;
   tile.at = reinterpret_cast<Cell*>(at) - cells;
   const int32_t p_mm = static_cast<int32_t>(w.pz_fx >> 10);
-  visit(cells[tile.at], kT_fx, std::min(z_enter_mm, p_mm), std::max(z_enter_mm, p_mm), true);
+  visit(cells[tile.at], t_enter_fx, kT_fx, std::min(z_enter_mm, p_mm), std::max(z_enter_mm, p_mm), true);
   return tile;
 }
 

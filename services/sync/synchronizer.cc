@@ -578,6 +578,19 @@ void Synchronizer::finish_pan(int64_t wall_now) {
 }
 
 void Synchronizer::on_tick(int64_t now) {
+  // Time this process did not run (descheduled on a loaded computer, stopped, a handler that took
+  // long) is not silence of the devices: what they sent meanwhile is still on its way in (LCM's
+  // receive thread hands it over only now).  The clocks the timeouts are judged by move on by it.
+  // (Seen in CI: a sweep FAILED "laser silent" with the laser running.)
+  if (last_tick_wall_ > 0 && now - last_tick_wall_ > kStallUs) {
+    const int64_t gap = now - last_tick_wall_;
+    for (int64_t* t : {&last_scan_wall_, &last_state_wall_, &phase_wall_})  // (not those set since)
+      if (*t > 0 && *t <= last_tick_wall_) *t = std::min(*t + gap, now);
+    svc_.heartbeat().count("stalls");
+    log_once("stall", "this process did not run for " + std::to_string(gap / 1000) +
+                          " ms; the device timeouts do not count that time");
+  }
+  last_tick_wall_ = std::max(last_tick_wall_, now);
   // Scans can also be released by the passing of bus time alone.
   if (!queue_.empty()) process_queue();
   if (sweep_state_ == SweepState::kIdle) return;

@@ -104,6 +104,8 @@ class Synchronizer {
   float progress_ = 0;
   std::deque<SweepWindow> windows_;
   int64_t last_state_wall_ = 0, last_scan_wall_ = 0;
+  int64_t last_tick_wall_ = 0;                      // wall time of the last tick (stall detection)
+  static constexpr int64_t kStallUs = 500000;       // a tick comes every 50 ms: a gap this long is a stall
   tiltmap_lcm::ptu_state_t last_state_;
   bool have_state_ = false;
   double scan_period_s_ = 0;

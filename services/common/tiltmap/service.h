@@ -61,6 +61,10 @@ class Service {
   // Returns the process exit code.
   int run(const std::function<void(int64_t)>& on_tick = {}, int tick_ms = 50);
   static bool stop_requested();
+  // Handles the messages already waiting (at most max_messages, without waiting for more); a
+  // handler's exception is counted as in run().  For a tick that must judge a timeout on what
+  // has arrived, not on what it has read so far.  Returns how many it handled.
+  int drain_pending(int max_messages = 100000);
 
  private:
   // One handleTimeout(timeout_ms); a handler's exception is counted and reads as "handled one".
