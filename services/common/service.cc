@@ -1,6 +1,7 @@
 #include "tiltmap/service.h"
 
 #include <atomic>
+#include <climits>
 #include <cerrno>
 #include <csignal>
 #include <stdexcept>
@@ -40,21 +41,19 @@ int Service::handle_one(int timeout_ms) {
   }
 }
 
-int Service::drain_pending(int max_messages) {
+int Service::drain_pending(int max_messages, int64_t until_wall_us) {
   int handled = 0;
-  while (handled < max_messages && !g_stop && handle_one(0) > 0) ++handled;
+  while (handled < max_messages && !g_stop && wall_utime() < until_wall_us && handle_one(0) > 0) ++handled;
   return handled;
 }
 
 int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
   heartbeat_->maybe_publish(wall_utime(), true);
   while (!g_stop) {
-    int r = handle_one(tick_ms);
-    // Drain what is already waiting before the tick looks at the clock: after a stall (the
-    // process descheduled, a slow handler) the tick would otherwise judge "no LASER_SCAN for
-    // 1.5 s" with the scans sitting unread in the socket. Bounded, so a flood cannot starve it.
-    const int64_t drain_until = wall_utime() + int64_t{tick_ms} * 1000;
-    while (r > 0 && !g_stop && wall_utime() < drain_until) r = handle_one(0);
+    const int r = handle_one(tick_ms);
+    // What is already waiting goes before the tick, which judges timeouts by the clock (a stall
+    // leaves a backlog).  For at most tick_ms, so a flood cannot starve the tick.
+    if (r > 0) drain_pending(INT_MAX, wall_utime() + int64_t{tick_ms} * 1000);
     if (r < 0) {
       if (g_stop || errno == EINTR) continue;  // a signal interrupted the wait
       log_error("LCM receive failed; stopping");

@@ -5,6 +5,7 @@
 //   svc.lcm().subscribe("POINTS", &Handler::on_points, &handler);
 //   return svc.run([&](int64_t now) { ... periodic work ... });
 #pragma once
+#include <cstdint>
 #include <exception>
 #include <functional>
 #include <memory>
@@ -61,10 +62,9 @@ class Service {
   // Returns the process exit code.
   int run(const std::function<void(int64_t)>& on_tick = {}, int tick_ms = 50);
   static bool stop_requested();
-  // Handles the messages already waiting (at most max_messages, without waiting for more); a
-  // handler's exception is counted as in run().  For a tick that must judge a timeout on what
-  // has arrived, not on what it has read so far.  Returns how many it handled.
-  int drain_pending(int max_messages = 100000);
+  // Handles the messages already waiting (at most max_messages, until until_wall_us, without
+  // waiting for more); a handler's exception is counted as in run().  Returns how many.
+  int drain_pending(int max_messages = 100000, int64_t until_wall_us = INT64_MAX);
 
  private:
   // One handleTimeout(timeout_ms); a handler's exception is counted and reads as "handled one".
