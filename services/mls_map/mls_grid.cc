@@ -32,6 +32,7 @@ const char* reject_name(Reject r) {
 
 MlsGrid::MlsGrid(const Options& options) : opt_(options) {
   inv_cell_ = 1.0 / opt_.cell_size_m;
+  band_pad_mm_ = static_cast<int32_t>(std::ceil(opt_.cell_size_m * 1000.0 / 8.0)) + 2;
   vertical_radius_ = static_cast<float>(opt_.vertical_carve_radius_cells * opt_.cell_size_m);
   min_cell_i_ = -static_cast<int64_t>(opt_.growth_cells);
   min_cell_j_ = -static_cast<int64_t>(opt_.growth_cells);
@@ -185,15 +186,24 @@ void MlsGrid::refresh_band(Cell& c) const {
     lo = std::min({lo, b.bottom, b.z});
     hi = std::max({hi, b.top, b.z});
   }
-  c.blocks_lo_mm = static_cast<int16_t>(to_mm_lo(lo) - 1);
-  c.blocks_hi_mm = static_cast<int16_t>(to_mm_hi(hi) + 1);
+  c.blocks_lo_mm = padded_lo(to_mm_lo(lo));
+  c.blocks_hi_mm = padded_hi(to_mm_hi(hi));
+}
+
+// The band's ends rounded outwards by 1 mm and widened by the pad, kept inside the empty cell's
+// sentinels (INT16_MAX..INT16_MIN), which no height within max_abs_z_m can pass.
+int16_t MlsGrid::padded_lo(int16_t mm) const {
+  return static_cast<int16_t>(std::max<int32_t>(-32767, int32_t{mm} - 1 - band_pad_mm_));
+}
+int16_t MlsGrid::padded_hi(int16_t mm) const {
+  return static_cast<int16_t>(std::min<int32_t>(32766, int32_t{mm} + 1 + band_pad_mm_));
 }
 
 // A point only ever widens its cell's band (a Kalman mean moving inwards leaves it a little wide:
 // the band is a filter, wide is safe); carving, which can narrow it, recomputes it.
 void MlsGrid::widen_band(Cell& c, const Block& b) const {
-  c.blocks_lo_mm = std::min<int16_t>(c.blocks_lo_mm, static_cast<int16_t>(to_mm_lo(std::min(b.bottom, b.z)) - 1));
-  c.blocks_hi_mm = std::max<int16_t>(c.blocks_hi_mm, static_cast<int16_t>(to_mm_hi(std::max(b.top, b.z)) + 1));
+  c.blocks_lo_mm = std::min<int16_t>(c.blocks_lo_mm, padded_lo(to_mm_lo(std::min(b.bottom, b.z))));
+  c.blocks_hi_mm = std::max<int16_t>(c.blocks_hi_mm, padded_hi(to_mm_hi(std::max(b.top, b.z))));
 }
 
 // ------------------------------------------------------------------------------------ insertion
@@ -293,11 +303,10 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const RayWalk w{n,
                   t_fx(delta_i),
                   t_fx(delta_j),
-                  floor_to_int(oz * 1000.0 * 1024.0 + 0.5),                          // z0
+                  floor_to_int(oz * 1000.0 * 1024.0 + 0.5) * (INT64_C(1) << 32),     // z0_q
                   static_cast<int64_t>(std::nearbyint(seg_dz * 1000.0 * 1024.0)),    // dz
                   floor_to_int(pz * 1000.0 * 1024.0 + 0.5),                          // pz
                   t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1,               // t_stop
-                  static_cast<int32_t>(std::ceil(opt_.cell_size_m * 1000.0 / 8.0)) + 2,    // pad_mm
                   step_i,
                   step_j,
                   RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, variance, back, len)}};
@@ -355,53 +364,73 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
   // The step to the next cell, in bytes.
   const std::ptrdiff_t move_i = static_cast<std::ptrdiff_t>(w.step_i) * std::ptrdiff_t{sizeof(Cell)};
   const std::ptrdiff_t move_j = static_cast<std::ptrdiff_t>(w.step_j) * kTileSide * std::ptrdiff_t{sizeof(Cell)};
-  const int64_t di_fx = w.di_fx, dj_fx = w.dj_fx, z0_fx = w.z0_fx, dz_q = w.dz_q;
+  const int64_t di_fx = w.di_fx, dj_fx = w.dj_fx, z0_q = w.z0_q, dz_q = w.dz_q;
   const int64_t t_stop_fx = w.t_stop_fx;
-  const int32_t pad_mm = w.pad_mm;
   Cell* cells = cells_.data();
   char* at = reinterpret_cast<char*>(cells + tile.at);  // the cell the ray is in
   // One cell's visit, heights floored to mm (an arithmetic shift by 10).  Unconditional stores:
   // whether a beam widens a cell's band is a coin toss.  The blocks' band is tested in mm too: a
-  // floor loses under 1 mm, pad_mm has 2 to spare, so the test passes whenever the exact one
-  // would (carve_span then decides exactly).  An empty cell's band (INT16_MAX..INT16_MIN) fails
-  // it for any height within max_abs_z_m, so no test of c.head is needed.
+  // floor loses under 1 mm, the band's pad (band_pad_mm_, already in it) has 2 to spare, so the
+  // test passes whenever the exact one would (carve_span then decides exactly).  An empty cell's
+  // band (INT16_MAX..INT16_MIN) fails it for any height within max_abs_z_m, so no test of c.head
+  // is needed.
   auto visit = [&](Cell& c, int64_t t_enter_fx, int64_t t_exit_fx, int32_t lo_mm, int32_t hi_mm, bool end_cell) {
     c.observed_lo_mm = static_cast<int16_t>(std::min<int32_t>(lo_mm, c.observed_lo_mm));
     c.observed_hi_mm = static_cast<int16_t>(std::max<int32_t>(hi_mm + 1, c.observed_hi_mm));
-    if (hi_mm + pad_mm >= c.blocks_lo_mm && lo_mm - pad_mm <= c.blocks_hi_mm && t_enter_fx < t_stop_fx)
+    if (hi_mm >= c.blocks_lo_mm && lo_mm <= c.blocks_hi_mm && t_enter_fx < t_stop_fx)
       carve_span(c, t_enter_fx, t_exit_fx, end_cell, w.span);  // touches blocks only: cells_ stays
   };
   // One step: the cell entered at (t_in, z_in) is visited and left; where it was left comes back
   // in (t_out, z_out).  Two steps per turn of the loop, the roles swapped, so that no copy of t
   // and z from one cell to the next is needed.
   auto step = [&](int64_t t_in, int32_t z_in, int64_t& t_out, int32_t& z_out) __attribute__((always_inline)) {
-    // Along i or j is a coin toss on diagonal rays: no branch may depend on it.  GCC makes the
-    // choices of t_exit and of the step conditional moves, but the two sums branches (1.6 M
-    // mispredictions a sweep, cachegrind): those take the mask (all ones: along i).
+    // Along i or j is a coin toss on diagonal rays: no branch may depend on it.  Every choice
+    // (the t the cell is left at, which crossing moves on, the step in memory) is a conditional
+    // move on one compare; on x86-64 written as such, because GCC turns the sums into branches
+    // (1.6 M mispredictions a sweep, cachegrind) or, given masks, spends five instructions on each.
+    int64_t ni_next = ni_fx + di_fx, nj_next = nj_fx + dj_fx;
+    std::ptrdiff_t move = move_j;
+#if defined(__x86_64__)
+    int64_t t = nj_fx;
+    asm("cmp %[nj], %[ni]\n\t"        // along i: ni <= nj
+        "cmovle %[ni], %[t]\n\t"
+        "cmovg %[ni], %[ni_next]\n\t"
+        "cmovle %[nj], %[nj_next]\n\t"
+        "cmovle %[move_i], %[move]"
+        // early clobber: t starts as nj, and must not share nj's register
+        : [t] "+&r"(t), [ni_next] "+&r"(ni_next), [nj_next] "+&r"(nj_next), [move] "+&r"(move)
+        : [ni] "r"(ni_fx), [nj] "r"(nj_fx), [move_i] "rm"(move_i)
+        : "cc");
+    t_out = t;
+#else
     const bool along_i = ni_fx <= nj_fx;
-    const int64_t m = -static_cast<int64_t>(along_i);
     t_out = along_i ? ni_fx : nj_fx;
-    z_out = static_cast<int32_t>((z0_fx + ((t_out * dz_q) >> 32)) >> 10);  // t_out < 1: no overflow
+    if (along_i) { nj_next = nj_fx; move = move_i; } else { ni_next = ni_fx; }
+#endif
+    // (z0 + ((t dz) >> 32)) >> 10 in one shift: the same floor.  |z0_q| < 2^57 and |t dz| < 2^58
+    // for heights within 32 m and t_out < 1: no overflow.
+    z_out = static_cast<int32_t>((z0_q + t_out * dz_q) >> 42);
     Cell& c = *reinterpret_cast<Cell*>(at);
     if constexpr (kRising)
       visit(c, t_in, t_out, z_in, z_out, false);
     else
       visit(c, t_in, t_out, z_out, z_in, false);
-    ni_fx += di_fx & m;
-    nj_fx += dj_fx & ~m;
+    ni_fx = ni_next;
+    nj_fx = nj_next;
     if (__builtin_expect(t_out != tile.t_leave_fx, 1)) {
-      at += along_i ? move_i : move_j;
+      at += move;
     } else {  // into the next tile: this cell's coordinates from its place in the tile, one step
       const std::ptrdiff_t local = (reinterpret_cast<Cell*>(at) - cells) - tile.base;
-      const int64_t ci = tile.ti * kTileSide + (local & (kTileSide - 1)) + (m ? w.step_i : 0);
-      const int64_t cj = tile.tj * kTileSide + (local >> kTileBits) + (m ? 0 : w.step_j);
+      const bool along_i = move == move_i;  // (one cell and one row apart: never equal)
+      const int64_t ci = tile.ti * kTileSide + (local & (kTileSide - 1)) + (along_i ? w.step_i : 0);
+      const int64_t cj = tile.tj * kTileSide + (local >> kTileBits) + (along_i ? 0 : w.step_j);
       tile = enter_tile(ci, cj, w.step_i, w.step_j, ni_fx, nj_fx, di_fx, dj_fx);  // may allocate
       cells = cells_.data();
       at = reinterpret_cast<char*>(cells + tile.at);
     }
   };
   int64_t t_a = 0, t_b = 0;
-  int32_t z_a = static_cast<int32_t>(z0_fx >> 10), z_b = z_a;
+  int32_t z_a = static_cast<int32_t>(z0_q >> 42), z_b = z_a;
   int64_t k = w.n;
   for (; k >= 2; k -= 2) {
     step(t_a, z_a, t_b, z_b);

@@ -44,13 +44,14 @@ struct Block {
 static_assert(sizeof(Block) == 32, "Block layout");
 
 // A cell: the first (lowest) block, the observed band (mm): the lowest and highest z a beam
-// passed through or ended in, and the band its blocks occupy (mm, rounded outwards), so that a
-// beam passing above or below every block never touches the block pool.  12 bytes.
+// passed through or ended in, and the band its blocks occupy (mm, rounded outwards, widened by
+// the hole's half height: MlsGrid::band_pad_mm_), so that a beam passing above or below every
+// block never touches the block pool.  12 bytes.
 struct Cell {
   int32_t head = kNone;
   int16_t observed_lo_mm = INT16_MAX;  // > observed_hi_mm: never observed
   int16_t observed_hi_mm = INT16_MIN;
-  int16_t blocks_lo_mm = INT16_MAX;    // > blocks_hi_mm: no block
+  int16_t blocks_lo_mm = INT16_MAX;    // > blocks_hi_mm: no block (padded: see above)
   int16_t blocks_hi_mm = INT16_MIN;
   bool observed() const { return observed_lo_mm <= observed_hi_mm; }
 };
@@ -168,10 +169,15 @@ class MlsGrid {
 
   static int16_t to_mm_lo(double z);
   static int16_t to_mm_hi(double z);
+  int16_t padded_lo(int16_t mm) const;
+  int16_t padded_hi(int16_t mm) const;
 
  private:
   Options opt_;
   double inv_cell_;
+  // The hole's half height (cell/8), rounded up, + 2 mm for the floors to mm in walk: the cells'
+  // block bands carry it, so the walk's band test is two compares.
+  int32_t band_pad_mm_;
   int64_t min_cell_i_, max_cell_i_, min_cell_j_, max_cell_j_;
   Stats stats_;
   // Tiles: cells_[tile * kTileCells + local]; dir_ maps a tile coordinate to its tile or kNone.
@@ -204,8 +210,9 @@ class MlsGrid {
     RayLine line;
   };
   struct RayWalk {
-    int64_t n, di_fx, dj_fx, z0_fx, dz_q, pz_fx, t_stop_fx;
-    int32_t pad_mm;  // the hole's half height, rounded up, + 2 mm for the floors to mm (see walk)
+    int64_t n, di_fx, dj_fx;
+    int64_t z0_q;  // the origin's height in mm/1024, times 2^32 (the scale of t * dz_q)
+    int64_t dz_q, pz_fx, t_stop_fx;
     int step_i, step_j;
     RaySpan span;
   };
