@@ -216,9 +216,9 @@ float MlsGrid::carve_margin(float variance) const {
 // same margin as the cells', measured along the beam to the block's mean.  (A margin of 3.5σ
 // there gave 0.986 instead of 0.978 ray consistency on the noisy office but left 7 % of a
 // vanished box's foot behind; 4.2σ: 0.992 and 18 %.)
-RayLine MlsGrid::free_line(const float o[3], const float p[3], float variance, double back, double len) const {
-  const double stop = len > 0 ? 1.0 - carve_margin(variance) / (back * len) : 0.0;
-  return RayLine::of(o, p, std::max(0.0, stop) * back);
+// t_stop: where the cells' carving stops, as a fraction of the traversed segment (see insert).
+RayLine MlsGrid::free_line(const float o[3], const float p[3], double t_stop, double back) {
+  return RayLine::of(o, p, std::max(0.0, t_stop) * back);
 }
 
 Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
@@ -309,7 +309,7 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
                   t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1,               // t_stop
                   step_i,
                   step_j,
-                  RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, variance, back, len)}};
+                  RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, t_stop, back)}};
   const TilePlace start = enter_tile(io, jo, step_i, step_j, ni_fx, nj_fx, w.di_fx, w.dj_fx);
   const TilePlace end = w.dz_q >= 0 ? walk<true>(w, ni_fx, nj_fx, start) : walk<false>(w, ni_fx, nj_fx, start);
   {  // where the stepping ended is the hit's cell (see above)
@@ -732,7 +732,7 @@ int MlsGrid::ray_check(const Beam& beam) const {
   const float cs = static_cast<float>(opt_.cell_size_m);
   const float oz = o[2], seg_dz = static_cast<float>(back * dz), pz = p[2];
   const double t_stop = 1.0 - carve_margin(beam.variance) / (back * len);
-  const RayLine line = free_line(o, p, beam.variance, back, len);
+  const RayLine line = free_line(o, p, t_stop, back);
   bool free_ok = true, end_ok = false;
   traverse_cells(fox, foy, fpx, fpy, [&](int64_t i, int64_t j, double t0, double t1) {
     const Cell* c = cell(i, j);

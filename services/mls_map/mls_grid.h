@@ -228,7 +228,7 @@ class MlsGrid {
   void widen_band(Cell& c, const Block& b) const;
   static void kalman(Block& b, float px, float py, float pz, float variance);
   float carve_margin(float variance) const;
-  RayLine free_line(const float o[3], const float p[3], float variance, double back, double len) const;
+  static RayLine free_line(const float o[3], const float p[3], double t_stop, double back);
 };
 
 }  // namespace tiltmap::mls
