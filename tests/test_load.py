@@ -50,6 +50,7 @@ def test_map_server_under_points_load(bus, tmp_path):
             results[x] = r
             _record(r)
             assert mls.poll() is None, f"mls_map died at {x} x:\n{bus.log_of(mls)[-2000:]}"
+        final = _settled(cnt)
     finally:
         cnt.receiver.close()
     limit = max(r.achieved for r in results.values())
@@ -66,12 +67,32 @@ def test_map_server_under_points_load(bus, tmp_path):
     # 200 scans of 682 points: ~6 MB)
     r = results[RATES[-1]]
     metrics.record("load.mls_map.saturated", int(r.achieved < 0.9 * r.offered), "bool")
-    inserted_share = r.achieved / r.offered
-    if inserted_share < 0.9:
-        assert r.dropped > 0, f"overloaded ({inserted_share:.2f} of the offered rate inserted) without a drop counted: {r}"
+    # Nothing lost uncounted: every scan sent went in, was dropped from the full queue, or never
+    # reached the server (a gap in its scan_seq: the kernel drops what the socket cannot hold
+    # while the process does not run).  What is not inserted during a burst may still be queued
+    # and go in after it.  Only a loss among the last messages of a burst goes unseen (the next
+    # burst starts a new numbering).
+    sent = sum(res.sent for res in results.values())
+    accounted = final["scans_in"] + final["scans_dropped_overload"] + final["scans_seq_gaps"]
+    assert 0.99 * sent <= accounted <= sent, (sent, final)
+    if r.achieved < 0.9 * r.offered and final["scans_in"] < sent:
+        assert r.dropped > 0, f"overloaded ({r.achieved / r.offered:.2f} of the offered rate inserted), scans lost, none counted: {r}"
     peaks = [res.rss_peak_mb for res in results.values()]
     assert max(peaks) < 300, peaks
     assert results[RATES[-1]].rss_peak_mb < results[1].rss_peak_mb + 150, peaks
+
+
+def _settled(counters, timeout=20.0) -> dict:
+    """The map server's counters once its queue is empty and two heartbeats in a row agree."""
+    deadline = time.monotonic() + timeout
+    key = lambda c: (c.get("scans_in"), c.get("scans_dropped_overload"), c.get("scans_seq_gaps"))
+    while True:
+        hbs = [dict(zip(m.counter_names, m.counter_values)) for _, m in counters.receiver.got["HEARTBEAT"]
+               if m.name == "mls_map"]
+        if len(hbs) >= 2 and hbs[-1].get("queue_scans", 1) == 0 and key(hbs[-1]) == key(hbs[-2]):
+            return hbs[-1]
+        assert time.monotonic() < deadline, hbs[-1:]
+        time.sleep(0.2)
 
 
 def test_sync_under_scan_load(bus):

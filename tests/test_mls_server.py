@@ -3,6 +3,8 @@ hostile input counted while it keeps serving, checkpoints surviving SIGKILL, a t
 checkpoint refused, tiltmap map save/load/export."""
 from __future__ import annotations
 
+import copy
+
 import os
 import signal
 import struct
@@ -205,6 +207,25 @@ def test_hostile_input_is_counted_and_the_server_keeps_serving(bus, tmp_path, of
     snap = ask(bus, listener, 99)
     assert snap.points_inserted == good.npoints - 6 and snap.nblocks > 0
     assert proc.poll() is None
+
+
+def test_scans_that_never_came_are_counted_by_their_scan_seq(bus, tmp_path, office_clouds):
+    """The bus is UDP: a POINTS message lost on the way (a full socket buffer) leaves a gap in
+    its source's scan_seq, counted as scans_seq_gaps.  A source starting again (its numbering
+    going back, or jumping far) and a second source are not losses."""
+    _, clouds = office_clouds
+    listener = bus.listen(CHANNELS)
+    start(bus, tmp_path / "ck")
+    wait_ready(listener)
+    sent = [("sync", 10), ("sync", 11), ("sync", 15), ("devsim", 1), ("devsim", 2), ("sync", 3),
+            ("sync", 4), ("sync", 10**9), ("sync", 10**9 + 2)]
+    for k, (source, seq) in enumerate(sent):
+        c = copy.deepcopy(clouds[k % len(clouds)])
+        c.source, c.scan_seq = source, seq
+        bus.publish("POINTS", c)
+        time.sleep(0.02)
+    c = heartbeat(listener, lambda c: c.get("scans_in", 0) == len(sent), timeout=20)
+    assert c["scans_seq_gaps"] == 3 + 1, c  # 12..14, then 10**9 + 1
 
 
 def test_overload_drops_the_oldest_and_counts(bus, tmp_path, office_clouds):

@@ -165,6 +165,26 @@ def test_sigkilled_service_is_back_within_2s_and_counted(bus, tmp_path, standin,
     assert marked_processes(marker) == []
 
 
+def test_each_service_leads_its_group_in_the_supervisors_session(bus, tmp_path, standin, marker):
+    """A stop signals a service's whole group, so each service leads one.  But not a session of
+    its own: with autogroup scheduling (Debian's default) every session is a scheduling group,
+    and a service alone in one starved under load from other sessions (the map server's LCM
+    receive thread waited seconds to run; the kernel dropped the POINTS its socket could not
+    hold)."""
+    cfg = write_set(tmp_path, f"""
+        [alpha]
+        command = "{command(standin, 'hb', 'alpha', marker)}"
+        """)
+    hb = bus.listen({"HEARTBEAT": heartbeat_t})
+    sup = start_supervisor(bus, cfg, tmp_path)
+    pid = sup_counters(wait_sup(hb, lambda c: c.get("services_ready") == 1))["alpha.pid"]
+    assert os.getpgid(pid) == pid
+    assert os.getsid(pid) == os.getsid(sup.pid)
+    sup.send_signal(signal.SIGTERM)
+    assert sup.wait(15) == 0
+    assert marked_processes(marker) == []
+
+
 def test_always_crashing_service_is_given_up_loudly(bus, tmp_path, standin, marker):
     cfg = write_set(tmp_path, f"""
         [stable]

@@ -87,7 +87,7 @@ MapServer::MapServer(Service& svc, const Config& c)
            "); checkpoints in " + checkpoints_->dir());
   for (const char* name : {"points_in", "points_inserted", "points_rejected_nonfinite", "points_rejected_variance",
                            "points_rejected_bounds", "points_rejected_range", "points_rejected_origin", "points_rejected_memory",
-                           "messages_rejected_decode", "messages_rejected_lying", "scans_in", "scans_dropped_overload",
+                           "messages_rejected_decode", "messages_rejected_lying", "scans_in", "scans_seq_gaps", "scans_dropped_overload",
                            "points_dropped_overload", "snapshots_published", "requests_refused", "checkpoints_written",
                            "checkpoints_refused", "loads", "blocks", "memory_bytes", "queue_scans"})
     svc_.heartbeat().count(name, 0);
@@ -137,6 +137,7 @@ void MapServer::on_points(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     svc_.reject("messages_rejected_lying", "POINTS message whose counts disagree with its arrays");
     return;
   }
+  note_scan_seq(cloud.source, cloud.scan_seq);
   if (queue_.size() >= queue_max_) {
     svc_.heartbeat().count("scans_dropped_overload");
     svc_.heartbeat().count("points_dropped_overload", queue_.front().npoints);
@@ -144,6 +145,28 @@ void MapServer::on_points(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     queue_.pop_front();
   }
   queue_.push_back(std::move(cloud));
+}
+
+// The bus is UDP: a POINTS message can be lost before it reaches this process (the kernel drops
+// what the socket's buffer cannot hold while the process does not run), and nothing else would
+// tell.  Each source numbers its scans, so a gap in its scan_seq is a scan that never came: lost,
+// or never sent (sync counts those it could not place).  A step back or a jump of more than
+// kSeqRestart is the source starting again, not a loss.
+void MapServer::note_scan_seq(const std::string& source, int64_t seq) {
+  constexpr int64_t kSeqRestart = 100000;
+  auto it = last_scan_seq_.find(source);
+  if (it == last_scan_seq_.end()) {
+    if (last_scan_seq_.size() >= 64) last_scan_seq_.clear();  // a stream of made-up sources: bounded
+    last_scan_seq_.emplace(source, seq);
+    return;
+  }
+  const int64_t gap = seq - it->second - 1;
+  if (gap > 0 && gap <= kSeqRestart) {
+    svc_.heartbeat().count("scans_seq_gaps", gap);
+    log_once("scans_seq_gaps", "POINTS from " + source + ": scan_seq " + std::to_string(it->second) + " then " +
+                                   std::to_string(seq) + " (scans lost on the bus or not sent)");
+  }
+  it->second = seq;
 }
 
 void MapServer::insert_cloud(const tiltmap_lcm::point_cloud_t& cloud) {

@@ -14,7 +14,8 @@ Figures per stage (`name: value unit` lines):
   message of utime u is reflected by the first MLS_SNAPSHOT whose utime (the newest data in it)
   >= u; for sync, the POINTS message whose scan_seq is the scan's seq,
 - dropped: messages sent and never reflected (sync: by sequence numbers of the scans; map server:
-  its own overload counters and the bus loss seen by a second receiver, by scan_seq gaps),
+  its own counters, overload drops and scan_seq gaps (messages it never received), and the bus
+  loss seen by a second receiver),
 - memory: VmRSS every 0.25 s, first / peak / last and the slope of the second half.
 Messages are pre-encoded and only their utime/seq bytes patched, so Python keeps up at 40x.
 """
@@ -237,9 +238,10 @@ def run_points(url: str, rate_x: float, seconds: float, pid: int | None = None,
     seqs = {sq for _, (_, sq) in rx.got[channel] if seq0 <= sq < seq0 + k}
     bus_lost = k - len(seqs)
     c1 = counters_of() if counters_of else {}
-    overload = {n: c1.get(n, 0) - c0.get(n, 0) for n in ("scans_dropped_overload", "points_dropped_overload")
-                if n in c1}
-    dropped = overload.get("scans_dropped_overload", 0) + max(bus_lost, 0)
+    overload = {n: c1.get(n, 0) - c0.get(n, 0)
+                for n in ("scans_dropped_overload", "points_dropped_overload", "scans_seq_gaps") if n in c1}
+    # what the stage counted as lost: dropped from its queue, or never received (gaps in scan_seq)
+    dropped = overload.get("scans_dropped_overload", 0) + overload.get("scans_seq_gaps", 0) + max(bus_lost, 0)
     mb = [r / 1024.0 for _, r in rss if r]
     return StageResult("mls_map", rate_x, rate_msgs * 682, achieved, k, reflected, dropped,
                        percentile(lat, 50), percentile(lat, 99), mb[0] if mb else 0, max(mb) if mb else 0,

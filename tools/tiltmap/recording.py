@@ -101,8 +101,10 @@ class Recorder:
         self._start_tap()
         self._err = tempfile.TemporaryFile()
         argv = [str(lcm_tool("lcm-logger")), "-f", "-l", self.url, "-c", self.regex, str(self.path)]
+        # own process group, same session: a session of its own is a scheduling group of its own
+        # (autogroup), starved, and its socket drops datagrams, when other sessions load the CPUs
         self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=self._err, stderr=self._err,
-                                     start_new_session=True)
+                                     process_group=0)
         port = _udpm_port(self.url)
         deadline = time.monotonic() + timeout
         while True:
@@ -233,7 +235,7 @@ def replay(log: str | Path, url: str | None = None, speed: float = 1.0, channels
     if channels:
         argv += ["-e", f"^({channels})$"]
     argv.append(str(log))
-    p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True)
+    p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, process_group=0)
     try:
         return p.wait(timeout)
     except BaseException:

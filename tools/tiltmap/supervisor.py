@@ -8,8 +8,8 @@ loudly after too many failures, stops everything in reverse order and leaves no 
     sup.status()         # [{"name", "state", "pid", "restarts", ...}, ...]
     sup.stop()           # reverse order, SIGTERM then SIGKILL, then every leftover descendant
 
-How no process survives: every service is the leader of its own session and process group (a
-stop signals the whole group); every process started carries TILTMAP_SUPERVISOR_ID=<unique id> in
+How no process survives: every service is the leader of its own process group (a stop signals
+the whole group); every process started carries TILTMAP_SUPERVISOR_ID=<unique id> in
 its environment, so a grandchild that left the group (setsid, a daemon) is still found in /proc;
 and the supervisor is a child subreaper (PR_SET_CHILD_SUBREAPER), so such orphans become its
 children, are reaped when they exit, and are killed when the set stops.
@@ -388,9 +388,16 @@ class Supervisor:
                 # setpriv --pdeathsig: the service gets SIGKILL if the thread that started it (this
                 # monitor thread, alive until stop() is done) dies, even by SIGKILL
                 prefix = [_SETPRIV, "--pdeathsig", "KILL", "--"] if _SETPRIV else []
+                # Its own process group, but the supervisor's session (not setsid): with the
+                # kernel's autogroup scheduling (on by default in Debian) every session is a
+                # scheduling group of its own, and a service alone in one is starved whenever
+                # another session keeps the CPUs busy.  Its LCM receive thread then waits seconds
+                # to run and the kernel drops the datagrams its socket cannot hold (the map
+                # server under two busy loops: 37 % of POINTS lost at 20x the laser's rate,
+                # none at 40x in the same session).
                 run.proc = subprocess.Popen(prefix + [program] + spec.argv[1:], stdin=subprocess.DEVNULL,
                                             stdout=log, stderr=subprocess.STDOUT, env=env,
-                                            cwd=spec.cwd, start_new_session=True, close_fds=True)
+                                            cwd=spec.cwd, process_group=0, close_fds=True)
             except OSError as e:
                 # a missing or non-executable program: restarting cannot help, give up now
                 what = f"cannot start {spec.argv[0]}: {e.strerror or e}"

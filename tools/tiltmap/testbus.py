@@ -117,7 +117,7 @@ class Bus:
         if env:
             full_env.update(env)
         p = subprocess.Popen([str(a) for a in args], stdout=log, stderr=subprocess.STDOUT,
-                             env=full_env, cwd=cwd, start_new_session=True)
+                             env=full_env, cwd=cwd, process_group=0)  # as the supervisor does
         p.log_path = self.workdir / f"{name}.log"  # type: ignore[attr-defined]
         self.processes.append(p)
         return p
