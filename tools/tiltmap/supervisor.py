@@ -393,8 +393,8 @@ class Supervisor:
                 # scheduling group of its own, and a service alone in one is starved whenever
                 # another session keeps the CPUs busy.  Its LCM receive thread then waits seconds
                 # to run and the kernel drops the datagrams its socket cannot hold (the map
-                # server under two busy loops: 37 % of POINTS lost at 20x the laser's rate,
-                # none at 40x in the same session).
+                # server under two busy loops in another session: 7-73 % of POINTS lost at 20x
+                # the laser's rate; none at 40x in the supervisor's session).
                 run.proc = subprocess.Popen(prefix + [program] + spec.argv[1:], stdin=subprocess.DEVNULL,
                                             stdout=log, stderr=subprocess.STDOUT, env=env,
                                             cwd=spec.cwd, process_group=0, close_fds=True)
