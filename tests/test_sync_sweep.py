@@ -112,6 +112,12 @@ class FakeDevices:
             t.join(2)
 
 
+# Device timeouts longer than a stall of this test process: its fake devices are Python threads
+# in it, which a garbage collection or a loaded machine can hold still for a second or more (seen
+# in CI: "laser silent" with the fake laser running).  The tests of the timeouts set their own.
+PATIENT = ("sync.laser_timeout_s=5.0", "sync.state_timeout_s=5.0")
+
+
 def request(bus, rid, pans_deg, init=-10.0, end=0.0, inc=0.5):
     r = sweep_request_t()
     r.utime, r.request_id, r.sender = now_us(), rid, "test"
@@ -129,7 +135,7 @@ def final_status(lis, rid, timeout):
 @pytest.mark.skipif(retarget is None, reason="services/ptu_driver/profile.py not there yet")
 def test_sweep_two_pans(bus):
     lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "POINTS": point_cloud_t, "HEARTBEAT": heartbeat_t})
-    p = spawn_sync(bus)
+    p = spawn_sync(bus, *PATIENT)
     wait_ready(bus, lis, p)
     dev = FakeDevices(bus)
     try:
@@ -168,7 +174,7 @@ def test_sweep_two_pans(bus):
 @pytest.mark.skipif(retarget is None, reason="services/ptu_driver/profile.py not there yet")
 def test_sweep_fails_when_the_ptu_refuses(bus):
     lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
-    p = spawn_sync(bus)
+    p = spawn_sync(bus, *PATIENT)
     wait_ready(bus, lis, p)
     dev = FakeDevices(bus, tilt_max=-5 * DEG)
     try:
@@ -226,7 +232,7 @@ def test_sync_killed_mid_sweep_reports_the_lost_request_when_restarted(bus, tmp_
     import signal
     state = tmp_path / "sync-sweep.state"
     lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
-    p = spawn_sync(bus, f'sync.sweep_state_file="{state}"')
+    p = spawn_sync(bus, *PATIENT, f'sync.sweep_state_file="{state}"')
     wait_ready(bus, lis, p)
     dev = FakeDevices(bus)
     try:
@@ -238,7 +244,7 @@ def test_sync_killed_mid_sweep_reports_the_lost_request_when_restarted(bus, tmp_
         p.send_signal(signal.SIGKILL)
         p.wait(5)
         n_hb = len(lis.messages["HEARTBEAT"])
-        p2 = spawn_sync(bus, f'sync.sweep_state_file="{state}"', name="sync2")
+        p2 = spawn_sync(bus, *PATIENT, f'sync.sweep_state_file="{state}"', name="sync2")
         s = lis.wait_for("SWEEP_STATUS", lambda m: m.request_id == 44 and m.state == sweep_status_t.FAILED, 10)
         assert s.message.startswith("sync restarted mid-sweep") and "request 44" in s.message, s.message
         assert not state.exists()
@@ -259,7 +265,7 @@ def test_sync_refuses_a_garbled_sweep_state_file(bus, tmp_path):
     state = tmp_path / "sync-sweep.state"
     state.write_bytes(b"\x00garbage \xff\n")
     lis = bus.listen({"SWEEP_STATUS": sweep_status_t, "HEARTBEAT": heartbeat_t})
-    p = spawn_sync(bus, f'sync.sweep_state_file="{state}"')
+    p = spawn_sync(bus, *PATIENT, f'sync.sweep_state_file="{state}"')
     wait_ready(bus, lis, p)
     time.sleep(0.5)
     assert not state.exists()

@@ -64,6 +64,10 @@ class Service:
         self._hb_last = 0.0
         self.stop_event = threading.Event()
         self._publish_lock = threading.Lock()
+        # Event.set() in a handler is safe here only because the main thread never waits on
+        # stop_event (run() polls is_set() between selects; the drivers wait in their own
+        # threads): a handler interrupting stop_event.wait() in the main thread would deadlock on
+        # the event's lock (tiltmap.stopflag).
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 signal.signal(sig, lambda *_: self.stop_event.set())

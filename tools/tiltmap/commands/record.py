@@ -23,13 +23,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..recording import Recorder, RecorderError, summary, wait_for_message
+    from ..stopflag import StopFlag
     if args.duration is not None and not args.duration > 0:
         print("record: --duration must be > 0", file=sys.stderr)
         return 2
     url = args.lcm_url or default_lcm_url()
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopFlag()  # its handler takes no lock (see stopflag)
     rec = Recorder(args.out, args.channels, url)
     until_seen = threading.Event()
     subscribed = threading.Event()
@@ -58,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             print("record: lcm-logger ended on its own", file=sys.stderr)
             reason = "logger ended"
             break
-        stop.wait(0.02)
+        stop.sleep(0.02)
     code = rec.stop()
     n, per, span = summary(args.out)
     detail = ", ".join(f"{c}: {k}" for c, k in sorted(per.items()))

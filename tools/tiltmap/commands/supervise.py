@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import threading
 
 from ..config import ConfigError
 from ..config import lcm_url as default_lcm_url
+from ..stopflag import StopFlag
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -65,23 +65,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"{s.name}: {' '.join(s.argv) if not s.external else '(external: awaited, not started)'}{deps}")
         return 0
 
-    got = {"sig": None}
-    wake = threading.Event()
-
-    def on_signal(signum, _frame):
-        got["sig"] = signum
-        wake.set()
-        sup.interrupt()  # a start in progress gives up at once
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
+    # the handler only records the signal (see stopflag), and makes a start in progress give up
+    stop = StopFlag(on_signal=sup.interrupt)
     code = 0
     try:
         sup.start()
         print(format_table([{**r, "age_s": r["heartbeat_age_s"]} for r in sup.status()]), flush=True)
         print(f"supervise: all services up (logs in {sup.log_dir}); Ctrl-C stops them", file=sys.stderr,
               flush=True)
-        while not wake.wait(0.2):
+        while not stop.sleep(0.2):
             failed = sup.failed_required()
             if failed and not args.keep_going:
                 print(f"supervise: required service(s) given up: {', '.join(failed)}; stopping everything",
@@ -90,12 +82,12 @@ def run(args: argparse.Namespace) -> int:
                 break
     except SupervisorError as e:
         print(f"supervise: {e}", file=sys.stderr, flush=True)
-        code = 130 if got["sig"] else 1
+        code = 130 if stop.is_set() else 1
     finally:
         # a second Ctrl-C during the stop must not leave processes: ignore it, the stop is bounded
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
-        sup.stop(got["sig"] or signal.SIGTERM)
+        sup.stop(stop.signum or signal.SIGTERM)
     return code
 
 

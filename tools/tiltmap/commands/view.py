@@ -2,12 +2,11 @@
 It bridges the LCM bus — or a replayed log with --log — to the page over a WebSocket."""
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 
 
 def run(args) -> int:
+    from ..stopflag import StopFlag
     from ..viewer_server import ViewerServer, missing_libraries
 
     missing = missing_libraries()
@@ -45,14 +44,13 @@ def run(args) -> int:
     except KeyError as e:
         print(f"tiltmap view: unknown channel kind {e}", file=sys.stderr)
         return 2
-    done = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+    done = StopFlag()  # its handler takes no lock (see stopflag)
     server.start()
     source = f"replaying {args.log} at {args.speed:g}x" if args.log else "on the live LCM bus"
     print(f"tiltmap view: {server.url} ({source})", flush=True)
     try:
-        done.wait()
+        while not done.sleep(0.5):
+            pass
     finally:
         server.stop()
         counters = " ".join(f"{k}={v}" for k, v in sorted(server.counters.items()))
