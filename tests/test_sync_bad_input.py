@@ -88,3 +88,28 @@ def test_bad_input_is_counted_and_sync_keeps_serving(bus):
     # And it still serves after all that.
     bus.publish("LASER_SCAN", make_scan(12, t + 300_000, good))
     lis.wait_for("POINTS", lambda m: m.scan_seq == 12, timeout=3)
+
+
+def test_laser_scans_that_never_came_are_counted_by_their_seq(bus):
+    """The laser driver numbers its scans +1 each; a gap is a scan lost on the bus
+    (scans_seq_gaps).  A scan refused for its content did arrive: it makes no gap."""
+    lis = bus.listen({"HEARTBEAT": heartbeat_t})
+    p = spawn_sync(bus)
+    wait_ready(bus, lis, p)
+    t = now_us()
+    good = np.full(682, 1500)
+    bus.publish("PTU_STATE", make_state(t, 0.0, -10 * DEG))
+    for k, seq in enumerate((10, 11, 14, 15, 16, 17)):
+        m = make_scan(seq, t + k * 100_000, good)
+        if seq == 16:
+            m.cluster = 0  # refused (lying cluster), but it came
+        bus.publish("LASER_SCAN", m)
+        time.sleep(0.02)
+    deadline = time.monotonic() + 5
+    while True:
+        c = latest_counters(lis)
+        if c.get("scans_in", 0) >= 6 or time.monotonic() > deadline:
+            break
+    assert c["scans_in"] == 6, c
+    assert c["scans_seq_gaps"] == 2, c  # 12 and 13
+    assert c["rejected_length"] >= 1, c

@@ -11,4 +11,4 @@ add_library(tiltmap_common STATIC
 target_include_directories(tiltmap_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(tiltmap_common PUBLIC tiltmap_lcm PkgConfig::TOMLPP ZLIB::ZLIB)
 
-tiltmap_add_test(common_test config_test.cc zlib_codec_test.cc LIBS tiltmap_common)
+tiltmap_add_test(common_test config_test.cc seq_gaps_test.cc zlib_codec_test.cc LIBS tiltmap_common)

@@ -131,13 +131,13 @@ void MapServer::on_points(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     svc_.reject("messages_rejected_decode", "POINTS message does not decode as point_cloud_t");
     return;
   }
+  note_scan_seq(cloud.source, cloud.scan_seq);  // (before the checks: a message refused below did arrive)
   if (cloud.npoints < 0 || cloud.norigins < 0 || cloud.xyz.size() != static_cast<size_t>(cloud.npoints) ||
       cloud.variance.size() != cloud.xyz.size() || cloud.origin_index.size() != cloud.xyz.size() ||
       cloud.origins.size() != static_cast<size_t>(cloud.norigins)) {
     svc_.reject("messages_rejected_lying", "POINTS message whose counts disagree with its arrays");
     return;
   }
-  note_scan_seq(cloud.source, cloud.scan_seq);
   if (queue_.size() >= queue_max_) {
     svc_.heartbeat().count("scans_dropped_overload");
     svc_.heartbeat().count("points_dropped_overload", queue_.front().npoints);
@@ -147,26 +147,14 @@ void MapServer::on_points(const lcm::ReceiveBuffer* rbuf, const std::string&) {
   queue_.push_back(std::move(cloud));
 }
 
-// The bus is UDP: a POINTS message can be lost before it reaches this process (the kernel drops
-// what the socket's buffer cannot hold while the process does not run), and nothing else would
-// tell.  Each source numbers its scans, so a gap in its scan_seq is a scan that never came: lost,
-// or never sent (sync counts those it could not place).  A step back or a jump of more than
-// kSeqRestart is the source starting again, not a loss.
+// A gap in a source's scan_seq is a scan that never came: lost on the bus, or never sent (sync
+// counts those it could not place).
 void MapServer::note_scan_seq(const std::string& source, int64_t seq) {
-  constexpr int64_t kSeqRestart = 100000;
-  auto it = last_scan_seq_.find(source);
-  if (it == last_scan_seq_.end()) {
-    if (last_scan_seq_.size() >= 64) last_scan_seq_.clear();  // a stream of made-up sources: bounded
-    last_scan_seq_.emplace(source, seq);
-    return;
+  if (const int64_t lost = seq_gaps_.note(source, seq)) {
+    svc_.heartbeat().count("scans_seq_gaps", lost);
+    log_once("scans_seq_gaps", "POINTS from " + source + ": " + std::to_string(lost) + " scan(s) before scan_seq " +
+                                   std::to_string(seq) + " never came (lost on the bus or not sent)");
   }
-  const int64_t gap = seq - it->second - 1;
-  if (gap > 0 && gap <= kSeqRestart) {
-    svc_.heartbeat().count("scans_seq_gaps", gap);
-    log_once("scans_seq_gaps", "POINTS from " + source + ": scan_seq " + std::to_string(it->second) + " then " +
-                                   std::to_string(seq) + " (scans lost on the bus or not sent)");
-  }
-  it->second = seq;
 }
 
 void MapServer::insert_cloud(const tiltmap_lcm::point_cloud_t& cloud) {

@@ -6,7 +6,6 @@
 #include <deque>
 #include <memory>
 #include <string>
-#include <unordered_map>
 
 #include <lcm/lcm-cpp.hpp>
 #include <tiltmap_lcm/mls_request_t.hpp>
@@ -16,6 +15,7 @@
 #include "checkpoint.h"
 #include "mls_grid.h"
 #include "tiltmap/config.h"
+#include "tiltmap/seq_gaps.h"
 #include "tiltmap/service.h"
 
 namespace tiltmap::mls {
@@ -51,7 +51,7 @@ class MapServer {
   bool changed_since_snapshot_ = false, changed_since_checkpoint_ = false;
   int64_t last_snapshot_wall_ = 0, last_checkpoint_wall_ = 0;
   int64_t snapshot_seq_ = 0, last_sweep_id_ = -1, points_inserted_ = 0, last_data_utime_ = 0;
-  std::unordered_map<std::string, int64_t> last_scan_seq_;  // per POINTS source: the last scan_seq seen
+  SeqGaps seq_gaps_;  // per POINTS source: scans that never came
   std::deque<int64_t> sweeps_done_;  // sweep DONE statuses waiting for their points to be in
 
   void on_points(const lcm::ReceiveBuffer* rbuf, const std::string& channel);

@@ -125,6 +125,13 @@ void Synchronizer::on_scan(const tiltmap_lcm::laser_scan_t& m) {
   const int64_t t_in = steady_us();
   auto& hb = svc_.heartbeat();
   hb.count("scans_in");
+  // The driver numbers its scans +1 each: a gap is a scan lost on the bus (noted before the
+  // checks: a scan refused below did arrive).
+  if (const int64_t lost = scan_seq_gaps_.note("", m.seq)) {
+    hb.count("scans_seq_gaps", lost);
+    log_once("scans_seq_gaps", std::to_string(lost) + " LASER_SCAN(s) before seq " + std::to_string(m.seq) +
+                                   " never came (lost on the bus)");
+  }
   std::ostringstream why;
   const int cluster = m.cluster;
   const int expected = cluster >= 1 ? (m.last_step - m.first_step + cluster) / cluster : -1;

@@ -19,6 +19,7 @@
 
 #include "scan_converter.h"
 #include "tiltmap/config.h"
+#include "tiltmap/seq_gaps.h"
 #include "tiltmap/service.h"
 
 namespace tiltmap::sync {
@@ -86,6 +87,7 @@ class Synchronizer {
   std::map<int64_t, int64_t> pending_;   // PTU_COMMAND request_id -> its utime
   int64_t bus_time_ = 0;                 // newest utime seen (the data path's clock)
   int64_t last_scan_start_ = INT64_MIN, last_pose_utime_ = INT64_MIN;
+  SeqGaps scan_seq_gaps_;  // LASER_SCAN seq numbers that never came
   int64_t last_t0_[3] = {INT64_MIN, INT64_MIN, INT64_MIN};
   std::vector<double> latencies_us_;
   size_t latency_k_ = 0;
