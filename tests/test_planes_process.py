@@ -122,7 +122,10 @@ def test_hostile_snapshots_are_counted_and_it_keeps_serving(bus, office_blocks):
         assert not set(pl.inlier_block) & {0, 5, 9}
     bus.publish("MLS_SNAPSHOT", good)
     listener.wait_for("PLANES", lambda m: m.snapshot_seq == 1, timeout=20)
-    hb = wait_heartbeat(listener, lambda c: c.get("rejected_snapshot", 0) >= 5 and c.get("rejected_blocks_nan", 0) >= 3)
+    # (a heartbeat sent before the good snapshot was processed already has the rejections: wait
+    # for one that has both, then check that nothing else was processed)
+    hb = wait_heartbeat(listener, lambda c: c.get("rejected_snapshot", 0) >= 5 and c.get("rejected_blocks_nan", 0) >= 3
+                        and c.get("snapshots_processed", 0) >= 2)
     c = counters(hb)
     assert c["snapshots_processed"] == 2
     assert p.poll() is None
