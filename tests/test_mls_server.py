@@ -4,7 +4,6 @@ checkpoint refused, tiltmap map save/load/export."""
 from __future__ import annotations
 
 import copy
-
 import os
 import signal
 import struct

@@ -22,9 +22,8 @@ LOOP = textwrap.dedent("""
     busy = threading.Event()   # other threads taking locks meanwhile do not matter
     threading.Thread(target=lambda: [busy.wait(0.001) for _ in iter(int, 1)], daemon=True).start()
     print("ready", flush=True)
-    n = 0
     while not stop.sleep(0.2):
-        n += 1
+        pass
     print(stop.signum, len(woken), flush=True)
 """)
 

@@ -169,8 +169,6 @@ class MlsGrid {
 
   static int16_t to_mm_lo(double z);
   static int16_t to_mm_hi(double z);
-  int16_t padded_lo(int16_t mm) const;
-  int16_t padded_hi(int16_t mm) const;
 
  private:
   Options opt_;
@@ -226,6 +224,8 @@ class MlsGrid {
   void fuse_block(Cell& c, const Block& incoming);
   void refresh_band(Cell& c) const;
   void widen_band(Cell& c, const Block& b) const;
+  int16_t padded_lo(int16_t mm) const;  // a band end in mm, widened by band_pad_mm_
+  int16_t padded_hi(int16_t mm) const;
   static void kalman(Block& b, float px, float py, float pz, float variance);
   float carve_margin(float variance) const;
   static RayLine free_line(const float o[3], const float p[3], double t_stop, double back);
