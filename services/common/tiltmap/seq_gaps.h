@@ -27,8 +27,10 @@ class SeqGaps {
     }
     const int64_t last = it->second;
     it->second = seq;
-    if (seq <= last || seq - last - 1 > kRestart) return 0;
-    return seq - last - 1;
+    if (seq <= last) return 0;
+    // In unsigned arithmetic: a hostile stream can send any int64, and seq - last can overflow.
+    const uint64_t gap = static_cast<uint64_t>(seq) - static_cast<uint64_t>(last) - 1;
+    return gap > static_cast<uint64_t>(kRestart) ? 0 : static_cast<int64_t>(gap);
   }
 
  private:
