@@ -27,7 +27,12 @@ namespace {
 struct Moments {
   double v[10] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
   inline void add(const Moments& m) {
+#if defined(__SSE2__)
+    // Five packed adds (the same sums, element by element): GCC keeps the loop scalar.
+    for (int a = 0; a < 10; a += 2) _mm_storeu_pd(v + a, _mm_add_pd(_mm_loadu_pd(v + a), _mm_loadu_pd(m.v + a)));
+#else
     for (int a = 0; a < 10; ++a) v[a] += m.v[a];
+#endif
   }
   void add_point(double x, double y, double z) {
     v[0] += 1; v[1] += x; v[2] += y; v[3] += z;
@@ -123,6 +128,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   // Below this flatness the full neighbourhood is trusted; above it the block may sit on an edge.
   constexpr double kFlatEnough = 0.05;
   std::vector<double> lo, hi;  // the spans' floats, widened once
+  std::vector<double> span;  // lo, -hi, lo, -hi, ...: both height tests in one packed compare
   std::vector<Moments> own;
   for (bool vertical : {false, true}) {
     const KindGrid cells(blocks, [&](int k) { return blocks[k].vertical == vertical; });
@@ -137,6 +143,8 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
       hi[q] = double(b.z);
       own[q] = block_moments(b);
     }
+    span.resize(2 * m);
+    for (size_t q = 0; q < m; ++q) { span[2 * q] = lo[q]; span[2 * q + 1] = -hi[q]; }
     for (size_t q = 0; q < m; ++q) {
       const int k = order[q];
       const Block& b = blocks[k];
@@ -153,9 +161,11 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
           __m128d a0 = _mm_loadu_pd(acc.v), a1 = _mm_loadu_pd(acc.v + 2), a2 = _mm_loadu_pd(acc.v + 4),
                   a3 = _mm_loadu_pd(acc.v + 6), a4 = _mm_loadu_pd(acc.v + 8);
           // Without a branch: whether a block is near in height is a coin toss for the predictor.
+          // lo <= top and -hi <= -bottom in one compare, the two lanes' answers and-ed across.
+          const __m128d limit = _mm_set_pd(-bottom, top);
           for (int o = cut[seg]; o < cut[seg + 1]; ++o) {
-            const int64_t near = -int64_t((lo[o] <= top) & (hi[o] >= bottom));
-            const __m128d mask = _mm_castsi128_pd(_mm_set1_epi64x(near));
+            const __m128d both = _mm_cmple_pd(_mm_loadu_pd(span.data() + 2 * o), limit);
+            const __m128d mask = _mm_and_pd(both, _mm_shuffle_pd(both, both, 1));
             const double* v = own[o].v;
             a0 = _mm_add_pd(a0, _mm_and_pd(mask, _mm_loadu_pd(v)));
             a1 = _mm_add_pd(a1, _mm_and_pd(mask, _mm_loadu_pd(v + 2)));
