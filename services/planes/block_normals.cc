@@ -60,17 +60,17 @@ struct Cov {
 };
 
 Cov covariance(const Moments& m) {
-  const double n = m.v[0];
-  const double mx = m.v[1] / n, my = m.v[2] / n, mz = m.v[3] / n;
-  return {{m.v[4] / n - mx * mx, m.v[5] / n - mx * my, m.v[6] / n - mx * mz, m.v[7] / n - my * my,
-           m.v[8] / n - my * mz, m.v[9] / n - mz * mz}};
+  const double inv_n = 1.0 / m.v[0];  // one division, not nine (they are most of the time here)
+  const double mx = m.v[1] * inv_n, my = m.v[2] * inv_n, mz = m.v[3] * inv_n;
+  return {{m.v[4] * inv_n - mx * mx, m.v[5] * inv_n - mx * my, m.v[6] * inv_n - mx * mz,
+           m.v[7] * inv_n - my * my, m.v[8] * inv_n - my * mz, m.v[9] * inv_n - mz * mz}};
 }
 
 // Flatness = the smallest eigenvalue over the middle one (0 for a perfect plane; scale-free, so
 // a wall's tall spans do not make it look flat); also the smallest eigenvalue.  False for a
 // degenerate set (a line or a point: collinear points fix no plane).
-// With `beat`: false as soon as the flatness is sure not to be below it (λ0 >= c0/c1, the first
-// Newton step, and λ1 <= (t - λ0) / 2), which spares most losing halves their Newton iterations.
+// With `beat`: false as soon as the flatness is sure not to be below it (λ0 >= l for every Newton
+// iterate l, c0/c1 the first, and λ1 <= (t - λ0) / 2), which spares losing halves their iterations.
 bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness, double beat = INFINITY) {
   if (m.v[0] < 3) return false;
   cov = covariance(m);
@@ -83,14 +83,19 @@ bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness,
   double l = 0;
   if (c0 > 0 && c1 > 0) {
     l = c0 / c1;  // the first step from 0, exactly
-    if (l >= beat * 0.5 * (t - l)) return false;
+    const double half_beat = 0.5 * beat;
+    if (l >= half_beat * (t - l)) return false;
     for (int it = 1; it < 60 && !(l <= 1e-14 * t); ++it) {
       const double q = ((l - t) * l + c1) * l - c0;
       const double dq = (3 * l - 2 * t) * l + c1;
       if (!(dq > 0)) break;
       const double step = q / dq;  // <= 0 below the smallest root
       l -= step;
-      if (std::fabs(step) <= 1e-14 * t) break;
+      // Newton's error after a step s is about s^2 |f''/2f'| <= 2 s^2 / λ1, and a set with
+      // λ1 < 1e-3 t is refused below: a step under 2e-9 t leaves under 1e-14 t, so the step that
+      // would only confirm it is spared.
+      if (std::fabs(step) <= 2e-9 * t) break;
+      if (l >= half_beat * (t - l)) return false;  // l only grows: already sure to lose
     }
     l = std::clamp(l, 0.0, t / 3);
   }
