@@ -7,7 +7,8 @@
 // and its four halves are sums of bins (no neighbour list, no second pass).  The flatness of each
 // comes from the eigenvalues alone (the characteristic cubic: Newton from 0 for the smallest root,
 // which converges from below for a positive semi-definite matrix, the other two from the
-// quadratic left), and only the winner's normal is computed (cross products of the rows of
+// quadratic left); the halves are solved flattest floor first, so that the losers stop at a
+// lower bound; and only the winner's normal is computed (cross products of the rows of
 // C - λ0·I).  No allocation per block.
 #include <algorithm>
 #include <cmath>
@@ -66,23 +67,38 @@ Cov covariance(const Moments& m) {
            m.v[7] * inv_n - my * my, m.v[8] * inv_n - my * mz, m.v[9] * inv_n - mz * mz}};
 }
 
+// The characteristic cubic of a set's covariance, det(λI - C) = λ³ - t λ² + c1 λ - c0, and the
+// first Newton iterate from 0 for its smallest root, l = c0 / c1 (Newton converges from below for
+// a positive semi-definite matrix: every iterate is a lower bound of λ0).
+struct Cubic {
+  Cov cov;
+  double t = 0, c1 = 0, c0 = 0, l = 0;
+  // flatness >= this (l <= λ0 and λ1 <= (t - λ0) / 2).
+  double flatness_floor() const { return l > 0 ? l / (0.5 * (t - l)) : 0.0; }
+};
+
+// False for a set too small or too concentrated to have a plane.
+bool prepare_cubic(const Moments& m, Cubic& k) {
+  if (m.v[0] < 3) return false;
+  k.cov = covariance(m);
+  const double xx = k.cov.a[0], xy = k.cov.a[1], xz = k.cov.a[2], yy = k.cov.a[3], yz = k.cov.a[4], zz = k.cov.a[5];
+  k.t = xx + yy + zz;
+  if (!(k.t > 1e-12)) return false;
+  k.c1 = xx * yy - xy * xy + xx * zz - xz * xz + yy * zz - yz * yz;
+  k.c0 = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz);
+  k.l = k.c0 > 0 && k.c1 > 0 ? k.c0 / k.c1 : 0.0;
+  return true;
+}
+
 // Flatness = the smallest eigenvalue over the middle one (0 for a perfect plane; scale-free, so
 // a wall's tall spans do not make it look flat); also the smallest eigenvalue.  False for a
 // degenerate set (a line or a point: collinear points fix no plane).
 // With `beat`: false as soon as the flatness is sure not to be below it (λ0 >= l for every Newton
-// iterate l, c0/c1 the first, and λ1 <= (t - λ0) / 2), which spares losing halves their iterations.
-bool pca_flatness(const Moments& m, Cov& cov, double& lambda0, double& flatness, double beat = INFINITY) {
-  if (m.v[0] < 3) return false;
-  cov = covariance(m);
-  const double xx = cov.a[0], xy = cov.a[1], xz = cov.a[2], yy = cov.a[3], yz = cov.a[4], zz = cov.a[5];
-  const double t = xx + yy + zz;
-  if (!(t > 1e-12)) return false;
-  // det(λI - C) = λ³ - t λ² + c1 λ - c0.
-  const double c1 = xx * yy - xy * xy + xx * zz - xz * xz + yy * zz - yz * yz;
-  const double c0 = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz);
-  double l = 0;
-  if (c0 > 0 && c1 > 0) {
-    l = c0 / c1;  // the first step from 0, exactly
+// iterate l, and λ1 <= (t - λ0) / 2), which spares losing halves their iterations.
+bool solve_flatness(const Cubic& k, double& lambda0, double& flatness, double beat = INFINITY) {
+  const double t = k.t, c1 = k.c1, c0 = k.c0;
+  double l = k.l;
+  if (l > 0) {
     const double half_beat = 0.5 * beat;
     if (l >= half_beat * (t - l)) return false;
     for (int it = 1; it < 60 && !(l <= 1e-14 * t); ++it) {
@@ -188,19 +204,39 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
       });
       Moments full;
       for (const Moments& x : bin) full.add(x);
-      Cov best_cov{}, cov{};
+      Cov best_cov{};
       double best_l = 0, best_flat = 1e9, l, flat;
-      if (pca_flatness(full, cov, l, flat)) { best_cov = cov; best_l = l; best_flat = flat; }
+      Cubic cubic;
+      if (prepare_cubic(full, cubic) && solve_flatness(cubic, l, flat)) { best_cov = cubic.cov; best_l = l; best_flat = flat; }
       if (best_flat > kFlatEnough) {
         // Maybe an edge: the +i, -i, +j and -j halves of the neighbourhood, each with the block.
+        // The flattest wins (on a tie, the first in this order).  They are solved in the order
+        // of their flatness floors, so the winner usually comes first and the others are dropped
+        // at their first iterate.
         static constexpr int kHalf[4][3] = {{6, 7, 8}, {0, 1, 2}, {2, 5, 8}, {0, 3, 6}};
         const double full_blocks = full.v[0] / points_per_block;
-        for (const auto& h : kHalf) {
+        Cubic halves[4];
+        int order_of[4], count = 0;
+        for (int h = 0; h < 4; ++h) {
           Moments half = own[q];
-          for (int c : h) half.add(bin[c]);
+          for (int c : kHalf[h]) half.add(bin[c]);
           // A half must hold a fair share of the blocks to speak for the block.
           if (half.v[0] / points_per_block < std::max(4.0, 0.3 * full_blocks) - 1e-9) continue;
-          if (pca_flatness(half, cov, l, flat, best_flat) && flat < best_flat) { best_cov = cov; best_l = l; best_flat = flat; }
+          if (!prepare_cubic(half, halves[h])) continue;
+          int at = count++;  // insertion by floor, stable
+          for (; at > 0 && halves[order_of[at - 1]].flatness_floor() > halves[h].flatness_floor(); --at)
+            order_of[at] = order_of[at - 1];
+          order_of[at] = h;
+        }
+        int best_half = 4;
+        for (int o = 0; o < count; ++o) {
+          const int h = order_of[o];
+          // A half earlier in kHalf's order than the best half so far wins a tie with it.
+          const bool wins_tie = best_half < 4 && h < best_half;
+          if (!solve_flatness(halves[h], l, flat, wins_tie ? std::nextafter(best_flat, INFINITY) : best_flat)) continue;
+          if (flat < best_flat || (wins_tie && flat == best_flat)) {
+            best_cov = halves[h].cov; best_l = l; best_flat = flat; best_half = h;
+          }
         }
       }
       if (best_flat > 1e8) continue;
