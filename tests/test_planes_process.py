@@ -81,8 +81,9 @@ def test_flood_processes_the_newest_and_counts_skipped(bus, office_blocks):
     assert c["snapshots_skipped"] > 0 and last.skipped_snapshots == c["snapshots_skipped"]
     seqs = [m.snapshot_seq for m in got]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # forward only, never an old one again
-    # while flooded it jumped to the newest waiting snapshot, not the next one in line
-    assert any(b - a > 1 for a, b in zip(seqs, seqs[1:]))
+    # while flooded it jumped to the newest waiting snapshot, not the next one in line (maybe at
+    # the very start: on a loaded machine the whole flood can be in before the worker first looks)
+    assert any(b - a > 1 for a, b in zip([0] + seqs, seqs)), seqs
 
 
 def test_hostile_snapshots_are_counted_and_it_keeps_serving(bus, office_blocks):

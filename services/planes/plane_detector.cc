@@ -802,6 +802,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     cell_set.clear();
     return near_count * 2 >= b.inliers.size();
   };
+  // A merged plane gets the plain least-squares fit of its blocks while merging goes on (it only
+  // has to say which planes are near it; most of a noisy office's RANSAC time went to trimmed
+  // refits of planes merged again right after), and the trimmed refit once at the end.
+  std::vector<char> merged_into(result.planes.size(), 0);
   for (bool merged = true; merged;) {
     merged = false;
     for (size_t a = 0; a < result.planes.size() && !merged; ++a)
@@ -816,11 +820,16 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         pa.inliers.insert(pa.inliers.end(), pb.inliers.begin(), pb.inliers.end());
         std::sort(pa.inliers.begin(), pa.inliers.end());
         if (pb.inliers.size() > pa.inliers.size() / 2 && !pb.vertical_blocks) pa.vertical_blocks = false;
-        refit_trimmed(blocks, normals, pa.inliers, pa.point, pa.normal, cell_set);
+        Eigen::Vector3d p = pa.point, nn = pa.normal;
+        if (fit_plane(blocks, pa.inliers, p, nn)) { pa.point = p; pa.normal = nn; }
         result.planes.erase(result.planes.begin() + long(b));
+        merged_into[a] = 1;
+        merged_into.erase(merged_into.begin() + long(b));
         merged = true;
       }
   }
+  for (size_t k = 0; k < result.planes.size(); ++k)
+    if (merged_into[k]) refit_trimmed(blocks, normals, result.planes[k].inliers, result.planes[k].point, result.planes[k].normal, cell_set);
   // A merged plane may have become a fan; its blocks go back to the leftovers.
   for (size_t k = 0; k < result.planes.size();) {
     if (!through_sensor(result.planes[k])) { ++k; continue; }
