@@ -187,11 +187,40 @@ int main(int argc, char** argv) {
       std::fclose(f);
     }
     Run similar, original, cgal;
-    if (wanted("similar")) similar = run_ours(blocks, opt, repeat);
+    // Ours and CGAL in alternate rounds, so that both see the same state of the machine (this VM's
+    // speed drifts by 2x within an hour), and the median of the rounds' own ratios.
+    double round_ratio = 0, round_ratio_with_normals = 0;
+    if (wanted("similar") && wanted("cgal")) {
+      std::vector<double> total, total_min, normals_ms, ransac, cpu, cgal_ms, cgal_cpu, ratio, ratio_n;
+      for (int k = 0; k < repeat; ++k) {
+        similar = run_ours(blocks, opt, 1);
+        cgal = run_cgal(blocks, normals, opt, 1);
+        total.push_back(similar.ms_median);
+        normals_ms.push_back(similar.normals_ms);
+        ransac.push_back(similar.ransac_ms);
+        cpu.push_back(similar.cpu_ms);
+        cgal_ms.push_back(cgal.ms_median);
+        cgal_cpu.push_back(cgal.cpu_ms);
+        ratio.push_back(cgal.ms_median / std::max(1e-6, similar.ransac_ms));
+        ratio_n.push_back((cgal.ms_median + similar.normals_ms) / std::max(1e-6, similar.ms_median));
+      }
+      similar.ms_median = median(total);
+      similar.ms_min = *std::min_element(total.begin(), total.end());
+      similar.normals_ms = median(normals_ms);
+      similar.ransac_ms = median(ransac);
+      similar.cpu_ms = median(cpu);
+      cgal.ms_min = *std::min_element(cgal_ms.begin(), cgal_ms.end());
+      cgal.ms_median = median(cgal_ms);
+      cgal.cpu_ms = median(cgal_cpu);
+      round_ratio = median(ratio);
+      round_ratio_with_normals = median(ratio_n);
+    } else {
+      if (wanted("similar")) similar = run_ours(blocks, opt, repeat);
+      if (wanted("cgal")) cgal = run_cgal(blocks, normals, opt, repeat);
+    }
     tp::PlaneOptions original_opt = opt;
     original_opt.similar_normal_test = false;
     if (wanted("original")) original = run_ours(blocks, original_opt, std::max(1, repeat / 3));
-    if (wanted("cgal")) cgal = run_cgal(blocks, normals, opt, repeat);
     std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f, \"normals_cpu_ms\": %.4f,\n", input.body.nblocks,
                 median(normal_times), median(normal_cpu));
     for (auto [name, r] : {std::pair<const char*, Run*>{"similar", &similar}, {"original", &original}, {"cgal", &cgal}})
@@ -199,6 +228,7 @@ int main(int argc, char** argv) {
                   "\"draws\": %lld, \"fans_refused\": %lld, \"planes\": %s},\n",
                   name, r->ms_median, r->ms_min, r->cpu_ms, r->normals_ms, r->ransac_ms, static_cast<long long>(r->candidates),
                   static_cast<long long>(r->draws), static_cast<long long>(r->fans), r->planes.c_str());
+    std::printf(" \"round_ratio\": %.4f, \"round_ratio_with_normals\": %.4f,\n", round_ratio, round_ratio_with_normals);
     std::printf(" \"repeat\": %d}\n", repeat);
     return 0;
   } catch (const std::exception& e) {

@@ -81,6 +81,11 @@ def report(scene: Scene, snap_path: Path, blocks: dict, source: str, suffix: str
     # normals' time added to both sides.
     print(f"planes.speedup_vs_cgal{s}: {res['cgal']['ms'] / ransac_ours:.1f} x")
     print(f"planes.speedup_vs_cgal_with_normals{s}: {(res['cgal']['ms'] + res['normals_ms']) / ours:.1f} x")
+    # Ours and CGAL run in alternate rounds: the median of the rounds' own ratios is the figure a
+    # drift of the machine moves least.
+    if res.get("round_ratio"):
+        print(f"planes.speedup_vs_cgal_median_round{s}: {res['round_ratio']:.1f} x")
+        print(f"planes.speedup_vs_cgal_with_normals_median_round{s}: {res['round_ratio_with_normals']:.1f} x")
     # The same on this thread's CPU time: on a shared machine (other builds, a VM's stolen time)
     # the wall clock measures the neighbours as much as the code.
     if "cpu_ms" in res["similar"]:
