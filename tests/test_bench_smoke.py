@@ -5,18 +5,13 @@ depend on the machine; `make bench` prints them); what is judged does not depend
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 
 from tiltmap import paths
+from tiltmap.figures import parse as figures
 
 MLS_LOG = paths.REPO / "tests" / "data" / "mls_replay_small.lcmlog"  # 16 scans of the office sweep
 PLANES_LOG = paths.REPO / "tests" / "data" / "planes_replay.lcmlog"  # two corridor snapshots
-
-
-def figures(text: str) -> dict[str, float]:
-    """`name: value unit` lines."""
-    return {m.group(1): float(m.group(2)) for m in re.finditer(r"^([\w.]+): (-?[0-9.]+(?:e[-+]?[0-9]+)?) ", text, re.M)}
 
 
 def test_mls_bench_runs_both_maps_and_prints_its_figures():

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from tiltmap import paths
+from tiltmap.figures import parse as parse_figures
 from tiltmap.snapshot import decode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_snapshot_t
 
@@ -49,7 +50,7 @@ def test_offline_replay_prints_the_figures(tmp_path):
     r = subprocess.run([str(BINARY), "--config", str(paths.REPO / "services/mls_map/mls_map.toml"),
                         "--replay", str(LOG), "--replay-out", str(out)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    figures = {ln.split(":")[0]: float(ln.split(":")[1].split()[0]) for ln in r.stdout.splitlines() if ":" in ln}
+    figures = parse_figures(r.stdout)
     for name in ("mls.points_per_s", "mls.us_per_scan", "mls.map_bytes", "mls.ray_consistency",
                  "mls.ray_consistency_holdout"):
         assert name in figures

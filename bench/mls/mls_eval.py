@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltmap import mls_io, paths
+from tiltmap import figures, mls_io, paths
 from tiltmap.scene import Scene, synthetic_sweep
 from tiltmap_lcm import sweep_status_t
 
@@ -81,12 +81,7 @@ def replay(log: Path, out: Path | None = None, settings: list[str] | None = None
     r = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
     if r.returncode != 0:
         raise RuntimeError(f"replay failed ({r.returncode}): {r.stderr}")
-    figures = {}
-    for line in r.stdout.splitlines():
-        name, _, rest = line.partition(":")
-        if rest:
-            figures[name.strip()] = float(rest.split()[0])
-    return figures
+    return figures.parse(r.stdout)
 
 
 # ----------------------------------------------------------------------------- judging

@@ -191,7 +191,7 @@ int main(int argc, char** argv) {
     // speed drifts by 2x within an hour), and the median of the rounds' own ratios.
     double round_ratio = 0, round_ratio_with_normals = 0;
     if (wanted("similar") && wanted("cgal")) {
-      std::vector<double> total, total_min, normals_ms, ransac, cpu, cgal_ms, cgal_cpu, ratio, ratio_n;
+      std::vector<double> total, normals_ms, ransac, cpu, cgal_ms, cgal_cpu, ratio, ratio_n;
       for (int k = 0; k < repeat; ++k) {
         similar = run_ours(blocks, opt, 1);
         cgal = run_cgal(blocks, normals, opt, 1);

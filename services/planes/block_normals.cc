@@ -148,29 +148,28 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
   const double reach = r * opt.cell_size_m;
   // Below this flatness the full neighbourhood is trusted; above it the block may sit on an edge.
   constexpr double kFlatEnough = 0.05;
-  std::vector<double> lo, hi;  // the spans' floats, widened once
-  std::vector<double> span;  // lo, -hi, lo, -hi, ...: both height tests in one packed compare
+  // Per position: the span's bottom and its top negated (floats widened once), side by side so
+  // that both height tests are one packed compare.
+  std::vector<double> span;
   std::vector<Moments> own;
   for (bool vertical : {false, true}) {
     const KindGrid cells(blocks, [&](int k) { return blocks[k].vertical == vertical; });
     const std::vector<int>& order = cells.order();
     const size_t m = order.size();
     const double points_per_block = vertical ? 3 : 1;
-    // Per position in `order`: the span (bottom, top) and the moments.
-    lo.resize(m); hi.resize(m); own.resize(m);
+    // Per position in `order`: the span (bottom, -top) and the moments.
+    span.resize(2 * m); own.resize(m);
     for (size_t q = 0; q < m; ++q) {
       const Block& b = blocks[order[q]];
-      lo[q] = double(b.z - b.height);
-      hi[q] = double(b.z);
+      span[2 * q] = double(b.z - b.height);
+      span[2 * q + 1] = -double(b.z);
       own[q] = block_moments(b);
     }
-    span.resize(2 * m);
-    for (size_t q = 0; q < m; ++q) { span[2 * q] = lo[q]; span[2 * q + 1] = -hi[q]; }
     for (size_t q = 0; q < m; ++q) {
       const int k = order[q];
       const Block& b = blocks[k];
       // Two blocks are neighbours in height when their spans come within `reach` of each other.
-      const double top = hi[q] + reach, bottom = lo[q] - reach;
+      const double top = -span[2 * q + 1] + reach, bottom = span[2 * q] - reach;
       Moments bin[9];  // by (sign di + 1) * 3 + (sign dj + 1); the block itself in bin 4
       cells.rows(b.i, b.j, r, [&](int dj, const int* cut) {
         const int sj = dj < 0 ? 0 : (dj == 0 ? 1 : 2);
@@ -198,7 +197,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
           _mm_storeu_pd(acc.v + 6, a3); _mm_storeu_pd(acc.v + 8, a4);
 #else
           for (int o = cut[seg]; o < cut[seg + 1]; ++o)
-            if (lo[o] <= top && hi[o] >= bottom) acc.add(own[o]);
+            if (span[2 * o] <= top && -span[2 * o + 1] >= bottom) acc.add(own[o]);
 #endif
         }
       });
@@ -216,6 +215,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
         static constexpr int kHalf[4][3] = {{6, 7, 8}, {0, 1, 2}, {2, 5, 8}, {0, 3, 6}};
         const double full_blocks = full.v[0] / points_per_block;
         Cubic halves[4];
+        double floor_of[4];
         int order_of[4], count = 0;
         for (int h = 0; h < 4; ++h) {
           Moments half = own[q];
@@ -223,8 +223,9 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
           // A half must hold a fair share of the blocks to speak for the block.
           if (half.v[0] / points_per_block < std::max(4.0, 0.3 * full_blocks) - 1e-9) continue;
           if (!prepare_cubic(half, halves[h])) continue;
+          floor_of[h] = halves[h].flatness_floor();
           int at = count++;  // insertion by floor, stable
-          for (; at > 0 && halves[order_of[at - 1]].flatness_floor() > halves[h].flatness_floor(); --at)
+          for (; at > 0 && floor_of[order_of[at - 1]] > floor_of[h]; --at)
             order_of[at] = order_of[at - 1];
           order_of[at] = h;
         }
