@@ -67,7 +67,7 @@ viewer:
 
 # --- the two README commands ----------------------------------------------------------------------
 demo: setup
-	tools/netns-run ./tiltmap run --scene ../shared/scenes/office.json --out out/demo
+	tools/netns-run ./tiltmap run --scene scenes/office.json --out out/demo
 
 # Every test: the C++ unit tests, then pytest inside a private network namespace so that no LCM
 # packet can reach or come from anything else on this host.

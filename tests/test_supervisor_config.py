@@ -111,7 +111,7 @@ def test_var_items():
 def test_shipped_service_files(name, tmp_path):
     s = load_service_set(paths.REPO / "tools" / name, [], {}, {"repo": str(paths.REPO),
                                                                "run_dir": str(tmp_path),
-                                                               "shared": str(paths.SHARED)})
+                                                               "scenes": str(paths.SCENES)})
     names = [x.name for x in s.services]
     core = ["laser_driver", "ptu_driver", "sync", "mls_map", "planes", "projection2d", "nav"]
     if name == "services.toml":
@@ -213,7 +213,7 @@ def test_tools_and_subcommands_are_the_same_code(tmp_path):
 
 
 def test_multihost_files_split_the_pipeline(tmp_path):
-    builtins = {"repo": str(paths.REPO), "run_dir": str(tmp_path), "shared": str(paths.SHARED)}
+    builtins = {"repo": str(paths.REPO), "run_dir": str(tmp_path), "scenes": str(paths.SCENES)}
     robot = load_service_set(paths.REPO / "tools/services.multihost/robot.toml", [], {}, builtins)
     base = load_service_set(paths.REPO / "tools/services.multihost/base.toml", [], {}, builtins)
     assert [s.name for s in robot.services] == ["laser_driver", "ptu_driver", "sync"]

@@ -1,6 +1,5 @@
-// Reads the cases of /work/shared/vectors/*.json (one flat object per line) for the gtests.
+// Reads the cases of tests/vectors/*.json (one flat object per line) for the gtests.
 #pragma once
-#include <cstdlib>
 #include <fstream>
 #include <map>
 #include <regex>
@@ -12,8 +11,7 @@ namespace tiltmap::sync::testing {
 using Case = std::map<std::string, std::vector<double>>;
 
 inline std::string vectors_dir() {
-  if (const char* d = std::getenv("TILTMAP_SHARED")) return std::string(d) + "/vectors";
-  return "../shared/vectors";  // tests run in the repository root
+  return "tests/vectors";  // ctest runs the gtests in the repository root (CMakeLists.txt)
 }
 
 inline std::vector<Case> load_cases_from(const std::string& path) {

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import shutil
 import time
 from pathlib import Path
@@ -19,7 +18,7 @@ from tiltmap_lcm import (heartbeat_t, mls_request_t, mls_snapshot_t, nav_grid_t,
 
 REPO = paths.REPO
 SERVICES_TOML = REPO / "tools" / "services.toml"
-OFFICE = Path(os.environ.get("TILTMAP_SHARED", REPO.parent / "shared")) / "scenes" / "office.json"
+OFFICE = REPO / "scenes" / "office.json"
 BINARIES = ["tiltmap-sync", "tiltmap-mls-map", "tiltmap-planes", "tiltmap-projection2d"]
 _ids = itertools.count(int(time.time()) % 100000 * 1000 + 500)
 

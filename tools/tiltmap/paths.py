@@ -8,9 +8,8 @@ REPO = Path(__file__).resolve().parents[2]
 BUILD = REPO / "build"
 CMAKE_BUILD = BUILD / "cmake"
 BIN = CMAKE_BUILD / "bin"
-SHARED = Path(os.environ.get("TILTMAP_SHARED", REPO.parent / "shared"))
-SCENES = SHARED / "scenes"
-VECTORS = SHARED / "vectors"
+SCENES = REPO / "scenes"            # the reference scenes (scenes/README.md: the format)
+VECTORS = REPO / "tests" / "vectors"  # independent kinematics and tilt-profile cases
 
 
 def lcm_prefix() -> Path:

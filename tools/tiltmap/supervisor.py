@@ -193,7 +193,7 @@ class Supervisor:
                                                    paths.REPO / "out" / f"supervise-{stamp}")
         self.run_dir = Path(run_dir).resolve()
         self.log_dir = Path(log_dir or self.run_dir / "logs").resolve()
-        builtins = {"repo": str(paths.REPO), "run_dir": str(self.run_dir), "shared": str(paths.SHARED)}
+        builtins = {"repo": str(paths.REPO), "run_dir": str(self.run_dir), "scenes": str(paths.SCENES)}
         self.set: ServiceSet = load_service_set(self.config_path, list(overrides), user_vars, builtins, only)
         self.run_dir = Path(self.set.vars.get("run_dir", self.run_dir))
         self.lcm_url = lcm_url or default_lcm_url()

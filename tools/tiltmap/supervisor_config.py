@@ -5,7 +5,7 @@ File layout: a `[vars]` table, an optional `[supervisor]` table, and one table p
 order they should start (depends_on can only add constraints to that order):
 
     [vars]
-    scene = "${repo}/../shared/scenes/office.json"
+    scene = "${scenes}/office.json"
 
     [planes]
     command = "${repo}/build/cmake/bin/tiltmap-planes --config ${repo}/services/planes/planes.toml"
