@@ -1,4 +1,4 @@
-"""The one SCIP 2.0 codec (Hokuyo C-42-03320B; /work/shared/protocols.md section A), used by the
+"""The one SCIP 2.0 codec (Hokuyo's specification C-42-03320B), used by the
 laser driver and by devsim's URG-04LX emulator alike.
 
 Pure functions on bytes: character encodings, sums, 64-byte data blocks, whole replies, command

@@ -1,4 +1,4 @@
-"""The one PTU-D46 ASCII protocol module (/work/shared/protocols.md section B), used by the PTU
+"""The one PTU-D46 ASCII protocol module (Directed Perception's command reference for the PTU-D46), used by the PTU
 driver and by devsim's PTU-46 emulator.
 
 Commands are `<letters>[<signed integer>]<delimiter>` (space, CR or LF), case-insensitive.

@@ -1,6 +1,6 @@
 """Scenes: the simulator's world and the ground truth of every accuracy test.
 
-The format is the shared one (../shared/scenes/README.md): solid boxes in the world frame
+The format is scenes/README.md's: solid boxes in the world frame
 (x forward, y left, z up, metres, floor top at z = 0), optionally rotated (yaw_deg, or rpy_deg with
 R = Rz(yaw)·Ry(pitch)·Rx(roll)), optionally present only in [visible_from_s, visible_until_s).
 
