@@ -263,4 +263,4 @@ def test_ptu_driver_survives_hostile_reply_values(reply):
                 f"(services/ptu_driver/driver.py run() catches DeviceError/OSError/SerialException/"
                 f"PtuProtocolError/ValueError only; protocol.py PtuReply.value int(float(...)))")
         metrics.finding("ptu_driver.pty", text)
-        pytest.xfail("FINDING: " + text)
+        pytest.fail("FINDING: " + text)

@@ -167,8 +167,6 @@ def test_ptu_split_commands(chunks):
             assert word and not any(ch in protocol.DELIMITERS for ch in word)
 
 
-OVERFLOW_FINDINGS: list[bytes] = []
-
 digits = st.integers(1, 500).map(lambda n: b"9" * n)
 reply_like = st.one_of(any_bytes, ptu_like,
                        st.tuples(st.sampled_from([b"* ", b"! ", b"*", b"!T!T!P!P*", b"PP * "]),
@@ -180,8 +178,8 @@ reply_like = st.one_of(any_bytes, ptu_like,
 @given(reply_like)
 def test_ptu_parse_reply_raises_only_protocol_error(line):
     """The driver reads `.value` / `.number` of replies it gets; only PtuProtocolError is caught by
-    its loop.  An OverflowError (a reply with a 309+-digit number) is recorded as a finding (see
-    test_ptu_huge_number_reply_is_protocol_error) and the fuzzing goes on."""
+    its loop, so anything else raised here (an OverflowError from a 309+-digit number once did,
+    see test_ptu_huge_number_reply_is_protocol_error) would kill its thread: the test fails on it."""
     tried("ptu.parse_reply_line")
     try:
         rep = protocol.parse_reply_line(line)
@@ -192,17 +190,6 @@ def test_ptu_parse_reply_raises_only_protocol_error(line):
             getattr(rep, attr)
         except protocol.PtuProtocolError:
             pass
-        except OverflowError:
-            OVERFLOW_FINDINGS.append(line)
-
-
-def test_ptu_fuzz_findings_recorded():
-    if OVERFLOW_FINDINGS:
-        line = min(OVERFLOW_FINDINGS, key=len)
-        metrics.finding("ptu.parse_reply_line",
-                        f"PtuReply.value raises OverflowError (not PtuProtocolError) for {line[:60]!r}... "
-                        f"({len(line)} bytes): services/ptu_driver/protocol.py PtuReply.value "
-                        f"int(float(m.group())) with an infinite float")
 
 
 def test_ptu_huge_number_reply_is_protocol_error():

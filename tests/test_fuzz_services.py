@@ -21,8 +21,8 @@ The sanitized binaries are not part of `make setup`; build them with
         -DCMAKE_CXX_COMPILER_LAUNCHER=$PWD/tests/reliability/sanitize-cxx \
         -DLCM_PREFIX=$(.venv/bin/python -m tiltmap.paths lcm_prefix)
   cmake --build build/sanitize --target tiltmap-sync tiltmap-mls-map tiltmap-planes tiltmap-projection2d tiltmap-nav
-or set TILTMAP_FUZZ_BUILD=1 to let this file build them.  Findings are xfail (so CI stays green
-while the owners fix them) unless TILTMAP_RELIABILITY_STRICT=1."""
+or set TILTMAP_FUZZ_BUILD=1 to let this file build them.  A finding fails the test: a known one
+that is understood and waits for its fix is a strict xfail naming it, never a silent pass."""
 from __future__ import annotations
 
 import os
@@ -51,7 +51,6 @@ RELEASE = paths.REPO / "build" / "cmake" / "bin"
 # limit (prlimit --as, like a MemoryMax in production): a lying count then fails its allocation at
 # once (bad_alloc) instead of zero-filling gigabytes, and whether the service survives it is the test.
 AS_LIMIT = str(3 << 30)
-STRICT = os.environ.get("TILTMAP_RELIABILITY_STRICT") == "1"
 PER_CHANNEL = int(os.environ.get("TILTMAP_FUZZ_MESSAGES", "30"))   # per channel and phase
 
 SERVICES = {
@@ -251,9 +250,7 @@ def test_service_survives_hostile_publishers(bus, service, tmp_path):
     metrics.record(f"fuzz.{service}.inputs", total, "count")
     if findings:
         msg = "FINDING(S):\n" + "\n".join(findings)
-        if STRICT:
-            pytest.fail(msg)
-        pytest.xfail(msg)
+        pytest.fail(msg)
 
 
 def pin_down(bus, service, last: list[tuple[str, bytes]], tmp_path, phase):
@@ -349,9 +346,7 @@ def test_service_tiny_message_huge_count(bus, service, tmp_path):
         bus.stop(inst.p)
     if findings:
         msg = "FINDING(S):\n" + "\n".join(findings)
-        if STRICT:
-            pytest.fail(msg)
-        pytest.xfail(msg)
+        pytest.fail(msg)
 
 
 def test_decoder_fuzz_driver(tmp_path):
@@ -359,7 +354,10 @@ def test_decoder_fuzz_driver(tmp_path):
     snapshot codec and zlib under ASan/UBSan, mutated inputs, bounded time."""
     exe = SAN / "tiltmap-fuzz-decoders"
     if not exe.exists():
-        pytest.skip(f"{exe} not built (sanitized build; TILTMAP_FUZZ_BUILD=1 or make reliability-report builds it)")
+        why = f"{exe} not built (`make sanitize` builds it; `make test` does so first)"
+        if os.environ.get("CI"):  # CI runs `make test`: a missing fuzzer there is a broken set-up
+            pytest.fail(why)
+        pytest.skip(why)
     seconds = float(os.environ.get("TILTMAP_FUZZ_DECODER_S", "15"))
     env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:allocator_may_return_null=1:max_allocation_size_mb=256",
                UBSAN_OPTIONS="print_stacktrace=1")
@@ -383,6 +381,4 @@ def test_decoder_fuzz_driver(tmp_path):
         msg = "FINDINGS in the decoders (an exception escaping decode() kills a service that " \
               "does not catch it; an ASan out-of-memory is a >256 MB allocation from a tiny " \
               "message):\n" + "\n".join(f[:400] for f in findings)
-        if STRICT:
-            pytest.fail(msg)
-        pytest.xfail(msg)
+        pytest.fail(msg)

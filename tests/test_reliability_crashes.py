@@ -26,21 +26,18 @@ import pipeline_harness as H  # noqa: E402
 
 from tiltmap_lcm import sweep_status_t  # noqa: E402
 
-STRICT = os.environ.get("TILTMAP_RELIABILITY_STRICT") == "1"
 RECOVERY_S = 2.0
 CKPT = ['mls_map.args=["--set","checkpoint_period_s=1"]']
 
 pytestmark = pytest.mark.skipif(bool(H.missing_stages()), reason=f"stages missing: {H.missing_stages()}")
 
 
-def _soft(findings: list[str], entry: str = "crash"):
+def _fail_on(findings: list[str], entry: str = "crash"):
+    """Records each finding for the reliability report, then fails the test with all of them."""
     for f in findings:
         metrics.finding(entry, f)
     if findings:
-        msg = "FINDING(S):\n" + "\n".join(findings)
-        if STRICT:
-            pytest.fail(msg)
-        pytest.xfail(msg)
+        pytest.fail("FINDING(S):\n" + "\n".join(findings))
 
 
 def test_sigkill_each_service_mid_sweep(bus, tmp_path):
@@ -93,7 +90,7 @@ def test_sigkill_each_service_mid_sweep(bus, tmp_path):
         assert final is not None and final.state == sweep_status_t.DONE, final and vars_of(final)
     finally:
         s.stop()
-    _soft(findings, "crash.kill")
+    _fail_on(findings, "crash.kill")
 
 
 def vars_of(m) -> dict:
@@ -161,7 +158,7 @@ def test_map_server_checkpoint_and_artefacts(bus, tmp_path):
         assert rows == snap.nblocks or rows == collected.snapshot.nblocks
     finally:
         s.stop()
-    _soft(findings, "crash.checkpoint")
+    _fail_on(findings, "crash.checkpoint")
 
 
 def test_devices_unplugged_mid_sweep(bus, tmp_path):
@@ -213,4 +210,4 @@ def test_devices_unplugged_mid_sweep(bus, tmp_path):
     finally:
         pts.close()
         s.stop()
-    _soft(findings, "unplug")
+    _fail_on(findings, "unplug")
