@@ -8,6 +8,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import golden
 from tiltmap import paths
 from tiltmap.figures import parse as parse_figures
 from tiltmap.snapshot import decode_snapshot
@@ -41,6 +42,7 @@ def test_replay_through_logplayer_twice_is_identical(bus, tmp_path):
     first = play_once(bus, tmp_path, "run1")
     second = play_once(bus, tmp_path, "run2")
     assert first == second
+    golden.check("mls_map.replay_small.MLS_SNAPSHOT", [first])
     body = decode_snapshot(mls_snapshot_t.decode(first))
     assert body.nblocks > 300
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
+import golden
 from tiltmap import nav_io, paths
 from tiltmap_lcm import heartbeat_t, nav_grid_t
 
@@ -30,6 +31,7 @@ def test_replay_twice_gives_identical_grids(bus):
     second = replay_once(bus, 2)
     assert len(first) == len(second) == 3
     assert first == second
+    golden.check("projection2d.replay.NAV_GRID", first)
     grids = [nav_io.decode_nav_grid(nav_grid_t.decode(b)) for b in first]
     assert [g.snapshot_seq for g in grids] == [1, 1, 2]
     assert [round(g.robot_size, 2) for g in grids] == [0.5, 1.0, 1.0]

@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+import golden
 from test_sync_common import REPO, cloud_origins, cloud_xyz, spawn_sync, sync_binary, wait_ready
 from tiltmap import lcmlog, paths
 from tiltmap_lcm import heartbeat_t, laser_scan_t, point_cloud_t
@@ -49,6 +50,7 @@ def test_replay_twice_gives_identical_points(bus, log):
     raw2, _ = replay(bus, "sync2", log=log)
     assert len(lcmlog.decode_all(log, "LASER_SCAN", laser_scan_t)) - 4 <= len(raw1) >= 15
     assert raw1 == raw2
+    golden.check(f"sync.replay_{log.stem}.POINTS", raw1)
     assert sum(m.npoints for m in msgs) > 10000
 
 
