@@ -176,9 +176,12 @@ def counters(hb: heartbeat_t | None) -> dict[str, int]:
 
 
 def write_outputs(out: Path, collected: Collected, log_path: Path | None, params: dict,
-                  timings: dict[str, float]) -> dict:
-    """Writes the files of DESIGN §8 into `out` and returns the summary."""
-    from . import mls_io, nav_io, planes_io, points_npz, render
+                  timings: dict[str, float], point_attributes: dict | None = None) -> dict:
+    """Writes the files of DESIGN §8 into `out` and returns the summary, plus the same map in the
+    formats other tools open (export_formats: points.pcd, blocks.ply, map.bt).  `point_attributes`:
+    optional per-point arrays ("rgb" uint32 0x00RRGGBB, "intensity" float32) in the order the
+    points went out on POINTS, for points.pcd."""
+    from . import export_formats, mls_io, nav_io, planes_io, points_npz, render
     from .snapshot import decode_snapshot
 
     out.mkdir(parents=True, exist_ok=True)
@@ -196,6 +199,8 @@ def write_outputs(out: Path, collected: Collected, log_path: Path | None, params
     render.render_map(body, out / "map.png", color_by="kind")
     render.render_map(body, out / "planes.png", color_by="plane", plane_of_block=plane_of_block,
                       planes=collected.planes)
+    export_formats.write_run_exports(out, body, out / "points.npz" if log_path is not None and log_path.exists()
+                                     else None, point_attributes)
 
     summary = {
         "scans": int(sum(s.scans for s in collected.sweeps if s.state == sweep_status_t.DONE)) or
@@ -270,10 +275,12 @@ class Session:
 
 def run_session(command: str, out: Path, feed, *, config: Path = DEFAULT_CONFIG, overrides=(),
                 variables: dict[str, str] | None = None, only: list[str] | None = None,
-                lcm_url: str | None = None, params: dict | None = None) -> int:
+                lcm_url: str | None = None, params: dict | None = None,
+                point_attributes: dict | None = None) -> int:
     """One run of the service set on its own bus, recorded into DIR/bus.lcmlog: start the services,
     `feed(session)` brings the data (sweeps, a replayed log, clouds), then the final map, planes and
-    grid are collected and the files of DESIGN §8 written.  Returns the exit code."""
+    grid are collected and the files of DESIGN §8 written (`point_attributes`: see write_outputs).
+    Returns the exit code."""
     import lcm
 
     from .recording import Recorder
@@ -312,7 +319,8 @@ def run_session(command: str, out: Path, feed, *, config: Path = DEFAULT_CONFIG,
         recorder.stop()
         listener.close()
     t0 = time.monotonic()
-    summary = write_outputs(out, collected, log_path, dict(params or {}, lcm_url=url), timings)
+    summary = write_outputs(out, collected, log_path, dict(params or {}, lcm_url=url), timings,
+                            point_attributes=point_attributes)
     summary["timings_s"]["write_outputs_s"] = time.monotonic() - t0
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     print_table(summary, out)
