@@ -10,12 +10,12 @@ JOBS  ?= $(shell nproc)
 
 APT_PACKAGES := cmake ninja-build g++ make pkg-config python3 python3-venv python3-dev \
 	libeigen3-dev libmrpt-maps-dev libmrpt-nav-dev libmrpt-hwdrivers-dev mrpt-apps \
-	liboctomap-dev libcgal-dev libtomlplusplus-dev libgtest-dev zlib1g-dev \
+	liboctomap-dev pcl-tools libcgal-dev libtomlplusplus-dev libgtest-dev zlib1g-dev \
 	default-jdk-headless iproute2 procps util-linux chromium
 
 LCM_TYPES := $(wildcard lcmtypes/*.lcm)
 
-.PHONY: setup apt venv lcmgen build viewer demo test test-fast bench spy soak reliability-report clean
+.PHONY: setup apt venv lcmgen build sanitize viewer demo test test-fast golden bench spy soak reliability-report clean
 
 setup: apt venv lcmgen build viewer
 
@@ -58,6 +58,14 @@ build: $(STAMP)/venv
 	  -DLCM_PREFIX=$$($(PY) -m tiltmap.paths lcm_prefix) >/dev/null
 	flock $(BUILD)/.build.lock cmake --build $(BUILD)/cmake -j $(JOBS)
 
+# --- the sanitized tree (ASan + UBSan): the decoder fuzzer that `make test` runs in a bounded form --
+sanitize: $(STAMP)/venv
+	@mkdir -p $(BUILD)
+	@[ -f $(BUILD)/sanitize/build.ninja ] || cmake -S . -B $(BUILD)/sanitize -G Ninja -DTILTMAP_SANITIZE=ON \
+	  -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_CXX_COMPILER_LAUNCHER=$(ROOT)/tests/reliability/sanitize-cxx \
+	  -DLCM_PREFIX=$$($(PY) -m tiltmap.paths lcm_prefix) >/dev/null
+	flock $(BUILD)/.build.lock cmake --build $(BUILD)/sanitize -j $(JOBS) --target tiltmap-fuzz-decoders
+
 # --- the viewer's JavaScript libraries (three.js from the npm registry, pinned by its lock file) ---
 viewer:
 	@if [ -x tools/viewer/setup.sh ]; then \
@@ -71,9 +79,15 @@ demo: setup
 
 # Every test: the C++ unit tests, then pytest inside a private network namespace so that no LCM
 # packet can reach or come from anything else on this host.
-test: setup
+test: setup sanitize
 	cd $(BUILD)/cmake && ctest --output-on-failure -j $(JOBS)
 	tools/netns-run $(PY) -m pytest -q tests $(PYTEST_ARGS)
+
+# Regenerates the replay tests' golden digests (tests/data/golden.json) on purpose, after a change of
+# output that is meant; commit the file with the change that explains it.
+golden: setup
+	TILTMAP_UPDATE_GOLDEN=1 tools/netns-run $(PY) -m pytest -q tests/test_mls_replay.py \
+	  tests/test_sync_replay.py tests/test_projection_replay.py -k "identical"
 
 bench: setup
 	tools/netns-run $(PY) bench/run_all.py
