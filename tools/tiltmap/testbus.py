@@ -7,10 +7,10 @@ killed at the end, children included.
 """
 from __future__ import annotations
 
-import itertools
 import os
 import select
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -19,7 +19,6 @@ from typing import Callable
 
 import lcm
 
-_ports = itertools.count(20000 + (os.getpid() % 2000) * 10)
 
 
 # A large receive buffer: snapshots are several datagrams, and one lost fragment loses the whole
@@ -27,8 +26,24 @@ _ports = itertools.count(20000 + (os.getpid() % 2000) * 10)
 RECV_BUF_BYTES = 4 << 20
 
 
+_handed_out: set[int] = set()
+
+
+def _unused_udp_port() -> int:
+    """A UDP port no socket of this host (namespace) is bound to now, from the kernel's own choice,
+    never one this process handed out before: tests in parallel processes, and the processes a
+    test starts, each get their own bus without agreeing on port ranges."""
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("0.0.0.0", 0))
+            port = s.getsockname()[1]
+        if port not in _handed_out:
+            _handed_out.add(port)
+            return port
+
+
 def fresh_url() -> str:
-    return f"udpm://239.255.76.67:{next(_ports)}?ttl=0&recv_buf_size={RECV_BUF_BYTES}"
+    return f"udpm://239.255.76.67:{_unused_udp_port()}?ttl=0&recv_buf_size={RECV_BUF_BYTES}"
 
 
 class Listener:
