@@ -22,7 +22,7 @@ def test_beam_geometry_matches_the_shared_vectors():
         o, d = beam_origin_and_direction(math.radians(c["pan_deg"]), math.radians(c["tilt_deg"]),
                                          c["step"], (0.0, 0.0, 0.0), c["h0_mm"] / 1000.0)
         xyz_mm = (o + d * c["range_mm"] / 1000.0) * 1000.0
-        assert np.allclose(xyz_mm, c["xyz_mm"], atol=1e-6), c
+        assert np.allclose(xyz_mm, c["xyz_mm"], rtol=0, atol=1e-6), c
 
 
 def test_a_higher_step_looks_left():
