@@ -1,4 +1,4 @@
-# tiltmap: one CMake project, one target per C++ service (DESIGN §1).
+# tiltmap: one CMake project, one target per C++ service (docs/design.md §1).
 cmake_minimum_required(VERSION 3.20)
 project(tiltmap CXX C)
 

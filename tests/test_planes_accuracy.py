@@ -88,7 +88,7 @@ def test_tiltmap_planes_command_on_snapshot_csv_and_log(tmp_path):
     blocks = pio.blocks_from_sweep(scene)
     snap = pio.snapshot_msg(blocks, seq=7)
     (tmp_path / "map.snap").write_bytes(snap.encode())
-    # blocks.csv with DESIGN §8's header
+    # blocks.csv with docs/design.md §8's header
     rows = ["i,j,x,y,z,variance,height,hits,kind,plane"]
     for k in range(len(blocks["x"])):
         rows.append(f"{blocks['i'][k]},{blocks['j'][k]},{blocks['x'][k]:.6f},{blocks['y'][k]:.6f},"

@@ -1,4 +1,4 @@
-"""projection2d on the bus against the scene's truth (DESIGN §6): the office's table, pit, box,
+"""projection2d on the bus against the scene's truth (docs/design.md §6): the office's table, pit, box,
 shelf and walls, the corridor's stairs, ≥ 97 % agreement with the class computed from the truth
 (confusion matrix printed), the robot size changed at run time, hostile input counted."""
 from __future__ import annotations

@@ -42,7 +42,7 @@ def test_replay_twice_gives_identical_grids(bus):
 
 
 def test_grid_save_from_the_bus_and_from_a_log(bus, tmp_path):
-    """./tiltmap grid save writes the DESIGN §8 files from the next NAV_GRID on the bus, and the same
+    """./tiltmap grid save writes the docs/design.md §8 files from the next NAV_GRID on the bus, and the same
     files from a log."""
     import lcm
     import numpy as np

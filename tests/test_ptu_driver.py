@@ -81,7 +81,7 @@ def test_moves_publish_motions_and_out_of_limit_commands_are_refused(bus, tmp_pa
 
 def test_motions_describe_the_true_tilt_to_0_01_deg(bus, tmp_path):
     """The thesis' sweep (-45..15 deg at 5 deg/s, below the base speed) plus a fast trapezoid:
-    DESIGN §4 evaluated from each PTU_MOTION (t0 = mean of the host clock around the command)
+    docs/design.md §4 evaluated from each PTU_MOTION (t0 = mean of the host clock around the command)
     against the emulator's true tilt at the first reading of every scan (SIM_TRUTH)."""
     L, sim, drv, laser = start(bus, tmp_path, laser=True)
     spawn_laser_driver(bus, laser)

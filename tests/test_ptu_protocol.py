@@ -1,4 +1,4 @@
-"""The PTU ASCII protocol module and the stepper profile (DESIGN §4 and the shared mid-move model)
+"""The PTU ASCII protocol module and the stepper profile (docs/design.md §4 and the shared mid-move model)
 that devsim's emulator and the PTU driver both use."""
 import json
 import math
@@ -20,7 +20,7 @@ def test_the_design_vectors_to_1e6():
     for c in cases:
         m = AxisMove(0.0, c["init"], c["end"], c["v"], c["vb"], c["a"])
         assert m.position(c["tau"]) == pytest.approx(c["tilt"], abs=1e-6), c
-        # the tests' own independent transcription of DESIGN §4 agrees too
+        # the tests' own independent transcription of docs/design.md §4 agrees too
         assert float(tilt_formula(c["tau"], c["init"], c["end"], c["v"], c["vb"], c["a"])) == \
             pytest.approx(c["tilt"], abs=1e-6), c
 

@@ -6,7 +6,7 @@ scene, exact ranges), a sweep of -30..0 deg (61 scans) per case.
 - the map server killed mid-sweep restores its checkpoint (checkpoint_period_s = 1): right after
   its return the map is not empty, and after the sweep the map matches an uninterrupted run's
   (the scans lost are those of the checkpoint interval and the downtime); the final artefacts
-  (DESIGN §8, written by tiltmap.pipeline) are complete;
+  (docs/design.md §8, written by tiltmap.pipeline) are complete;
 - the devices unplugged and replugged mid-sweep (devsim --laser-unplug / --ptu-unplug): the sweep
   reports failure clearly or resumes, and the points it placed are not garbage.
 Figures go to the reliability report."""

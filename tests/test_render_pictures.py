@@ -184,7 +184,7 @@ def test_render_command_on_a_log_and_on_blocks_csv(office, tmp_path):
         img = read_png(out / name)[:700]
         assert (img != 255).any(axis=2).sum() > 20_000
     assert reds(read_png(out / "map.png")).sum() > 5000
-    # blocks.csv (DESIGN §8 format) with planes.json beside it
+    # blocks.csv (docs/design.md §8 format) with planes.json beside it
     body, planes = office
     c = vs.columns(body)
     pob = np.full(body.nblocks, -1)

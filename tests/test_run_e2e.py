@@ -1,5 +1,5 @@
 """The main job as a user meets it: `./tiltmap run` on a scene, the whole service set under the
-supervisor on the simulated devices, and the files of DESIGN §8 judged without our code where
+supervisor on the simulated devices, and the files of docs/design.md §8 judged without our code where
 possible (numpy, csv, json, the PGM/YAML layout) and against the scene's truth."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""points.npz (DESIGN §8) from the POINTS of an lcm-logger file."""
+"""points.npz (docs/design.md §8) from the POINTS of an lcm-logger file."""
 from __future__ import annotations
 
 import numpy as np

@@ -17,7 +17,7 @@ REPS = 500
 
 def main() -> int:
     scene = Scene.load(paths.SCENES / "office.json")
-    # 400 x 400 cells of 5 cm centred on the robot, as the map server's default extent (DESIGN §7).
+    # 400 x 400 cells of 5 cm centred on the robot, as the map server's default extent (docs/design.md §7).
     geom = tg.GridGeometry(scene.robot[0] - 10.0, scene.robot[1] - 10.0, 0.05, 400, 400)
     _, _, body = tg.sweep_map(scene, geom)
     env = mls_snapshot_t()

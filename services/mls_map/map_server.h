@@ -20,7 +20,7 @@
 
 namespace tiltmap::mls {
 
-// Grid options from the TOML keys (DESIGN §7 names, mm where §7 says mm).
+// Grid options from the TOML keys (docs/design.md §7 names, mm where §7 says mm).
 Options options_from_config(const Config& config);
 std::string default_checkpoint_dir();
 

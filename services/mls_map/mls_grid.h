@@ -1,4 +1,4 @@
-// The multi-level surface grid (DESIGN §5): square cells over the floor, each holding its blocks
+// The multi-level surface grid (docs/design.md §5): square cells over the floor, each holding its blocks
 // in height order.  A plain library: no bus, no files; the server and the benchmark drive it.
 //
 // Layout for speed: cells live in fixed-size tiles (kTileSide² cells, allocated on first touch so
@@ -33,7 +33,7 @@ struct Block {
   Kind kind() const { return static_cast<Kind>(hits_kind & 1u); }
   void set(uint32_t hits, Kind kind) { hits_kind = (hits << 1) | kind; }
   float height() const { return kind() == kVertical ? top - bottom : 0.0f; }
-  // The z DESIGN §8 exports: the top of a vertical block, the mean of a horizontal one.
+  // The z docs/design.md §8 exports: the top of a vertical block, the mean of a horizontal one.
   float export_z() const { return kind() == kVertical ? top : z; }
   // Vertical distance from z to the block (0 inside a vertical block's span).
   float distance(float zz) const {
@@ -133,7 +133,7 @@ class MlsGrid {
   const Stats& stats() const { return stats_; }
   void clear();
 
-  // Inserts one beam: carve o→p, then add p (DESIGN §5).  Bad input is counted and refused.
+  // Inserts one beam: carve o→p, then add p (docs/design.md §5).  Bad input is counted and refused.
   Reject insert(const float origin[3], const float point[3], float variance);
 
   // Cell (i, j) of a world position (cells of the initial extent are 0..length-1).

@@ -1,4 +1,4 @@
-# planes: plane extraction on MLS snapshots (DESIGN §6).  The library knows nothing of LCM; the
+# planes: plane extraction on MLS snapshots (docs/design.md §6).  The library knows nothing of LCM; the
 # process tiltmap-planes is the thin layer around it.
 find_package(Threads REQUIRED)
 # LCM's generated C++ decodes doubles through int64_t pointers (lcm_coretypes.h); with strict

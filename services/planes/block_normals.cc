@@ -1,4 +1,4 @@
-// Normals per block by PCA over its neighbourhood (DESIGN §6; thesis §6.5 steps 1-3).
+// Normals per block by PCA over its neighbourhood (docs/design.md §6; thesis §6.5 steps 1-3).
 //
 // Speed (issue 6): the blocks of each kind are laid out by (j, i) (KindGrid), so the cells i - r ..
 // i + r of one row are one contiguous run, split in three (di < 0, di = 0, di > 0) by the dense

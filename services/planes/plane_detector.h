@@ -1,4 +1,4 @@
-// Plane extraction on MLS blocks: the thesis' variant of Efficient RANSAC (DESIGN §6; Schnabel,
+// Plane extraction on MLS blocks: the thesis' variant of Efficient RANSAC (docs/design.md §6; Schnabel,
 // Wahl & Klein 2007, on blocks instead of points).  A plain library: no LCM, no I/O.
 //
 //   PlaneOptions opt;                       // filled from planes.toml by the process
@@ -26,7 +26,7 @@ struct Block {
 enum class Label : int8_t { kOther = 0, kFloor = 1, kCeiling = 2, kWall = 3, kTable = 4 };
 const char* label_name(Label label);
 
-// DESIGN §7 parameters in SI units (the TOML holds degrees and mm; the process converts).
+// docs/design.md §7 parameters in SI units (the TOML holds degrees and mm; the process converts).
 struct PlaneOptions {
   double max_angle_rad = 15.0 * 3.14159265358979323846 / 180.0;  // max_angle (deg)
   double epsilon_m = 0.030;                                       // epsilon (mm)
@@ -42,7 +42,7 @@ struct PlaneOptions {
   // Where the sensor was (world, m; NaN = unknown).  No surface passes through the sensor, but
   // the hits of one scan line do (a fan): a plane within fan_distance of it is refused.
   double sensor_x_m = NAN, sensor_y_m = NAN;
-  double fan_distance_m = 0.16;     // from the tilt axis: a scan plane passes 0.1 m from it (DESIGN §4)
+  double fan_distance_m = 0.16;     // from the tilt axis: a scan plane passes 0.1 m from it (docs/design.md §4)
   uint64_t seed = 1;
   // Labels: the sensor height (robot_laser_height), how close to z = 0 the floor must be, how far
   // from horizontal / vertical a plane may be to count as such, the smallest ceiling.
@@ -76,7 +76,7 @@ struct PlaneResult {
   double normals_ms = 0, ransac_ms = 0;  // informative only (never part of the output messages)
 };
 
-// Normals per block by PCA over the same-kind blocks within radius cells (DESIGN §6).  Vertical
+// Normals per block by PCA over the same-kind blocks within radius cells (docs/design.md §6).  Vertical
 // blocks contribute their bottom, middle and top points.  Near an edge the flattest of the full
 // neighbourhood and its four half-neighbourhoods wins, so a corner's blocks keep their wall's
 // normal instead of the average of two walls.

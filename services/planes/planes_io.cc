@@ -27,7 +27,7 @@ bool decode_body(const std::vector<uint8_t>& raw, tiltmap_lcm::mls_block_list_t&
   return body.decode(raw.data(), 0, int(raw.size())) == int(raw.size());
 }
 
-// blocks.csv (DESIGN §8): i,j,x,y,z,variance,height,hits,kind,plane; z is the top of a vertical block.
+// blocks.csv (docs/design.md §8): i,j,x,y,z,variance,height,hits,kind,plane; z is the top of a vertical block.
 tiltmap_lcm::mls_block_list_t read_csv(const std::string& path, double cell_size_m) {
   std::ifstream in(path);
   if (!in) throw InputError("cannot read " + path);
@@ -107,7 +107,7 @@ PlaneOptions options_from_config(const Config& c) {
   o.split_components = c.get_bool("planes.split_components", false);
   o.seed = uint64_t(c.get_int("planes.seed", 1));
   o.merge_distance_m = c.get_double("planes.merge_distance", 100.0) / 1000.0;
-  // The sensor's position: robot_pos_x/y (mm, DESIGN §7) when given, else unknown (no fan test).
+  // The sensor's position: robot_pos_x/y (mm, docs/design.md §7) when given, else unknown (no fan test).
   if (c.has("planes.robot_pos_x") && c.has("planes.robot_pos_y")) {
     o.sensor_x_m = c.get_double("planes.robot_pos_x", 0.0) / 1000.0;
     o.sensor_y_m = c.get_double("planes.robot_pos_y", 0.0) / 1000.0;

@@ -1,5 +1,5 @@
 // What the planes process reads and writes: block lists from snapshots, checkpoints, blocks.csv
-// and lcm logs; plane_list_t messages; planes.json (DESIGN §8); options from the TOML (DESIGN §7).
+// and lcm logs; plane_list_t messages; planes.json (docs/design.md §8); options from the TOML (docs/design.md §7).
 #pragma once
 #include <cstdint>
 #include <stdexcept>
@@ -28,7 +28,7 @@ std::vector<Block> blocks_from_list(const tiltmap_lcm::mls_block_list_t& body, i
 
 // One map to process, from a file: an lcm log (the `index`-th MLS_SNAPSHOT on `channel`, -1 = the
 // last), an encoded mls_snapshot_t, an encoded mls_block_list_t (raw or zlib: a checkpoint body),
-// or a blocks.csv (DESIGN §8).  Throws InputError with the reason.
+// or a blocks.csv (docs/design.md §8).  Throws InputError with the reason.
 struct MapInput {
   tiltmap_lcm::mls_block_list_t body;
   int64_t snapshot_seq = -1, snapshot_utime = 0;

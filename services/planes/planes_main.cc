@@ -1,4 +1,4 @@
-// tiltmap-planes: MLS_SNAPSHOT in, PLANES out (DESIGN §6).  LCM receive in the main thread, plane
+// tiltmap-planes: MLS_SNAPSHOT in, PLANES out (docs/design.md §6).  LCM receive in the main thread, plane
 // extraction in a worker; when snapshots come faster than they are processed the newest waiting
 // one wins and the ones it replaced are counted as skipped.
 //
@@ -127,7 +127,7 @@ class PlaneWorker {
     opt.cell_size_m = body.cell_size_m;  // the map's own grid
     tp::PlaneResult r = tp::detect_planes(blocks, opt);
     tiltmap_lcm::plane_list_t m = tp::to_plane_list(r, body.nblocks);
-    m.utime = snap.utime;  // from the message, never the wall clock (DESIGN §2)
+    m.utime = snap.utime;  // from the message, never the wall clock (docs/design.md §2)
     m.snapshot_seq = snap.seq;
     m.snapshot_utime = snap.utime;
     m.skipped_snapshots = int32_t(skipped);

@@ -1,4 +1,4 @@
-# projection2d: the MLS map projected to a 2D navigation grid sized to the robot (DESIGN §6).
+# projection2d: the MLS map projected to a 2D navigation grid sized to the robot (docs/design.md §6).
 find_package(mrpt-maps REQUIRED)
 
 # The library: projection (no LCM, no MRPT) + the NAV_GRID codec (MRPT's grid, zlib).

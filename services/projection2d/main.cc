@@ -1,4 +1,4 @@
-// tiltmap-projection2d: MLS_SNAPSHOT in, NAV_GRID out (DESIGN §6).  A thin shell around
+// tiltmap-projection2d: MLS_SNAPSHOT in, NAV_GRID out (docs/design.md §6).  A thin shell around
 // project() and the NAV_GRID codec; PROJECTION_PARAMS re-projects the last snapshot.
 #include <cmath>
 #include <cstdio>
@@ -22,7 +22,7 @@ namespace {
 
 tp::ProjectionParams params_from(const tiltmap::Config& c) {
   tp::ProjectionParams p;
-  // DESIGN §7 names at the top level (the supervisor passes --set robot_size=...).
+  // docs/design.md §7 names at the top level (the supervisor passes --set robot_size=...).
   p.robot_size_m = c.get_double("robot_size", 500.0) / 1000.0;
   p.step_height_m = c.get_double("step_height", 100.0) / 1000.0;
   p.floor_z_m = c.get_double("floor_z", 0.0) / 1000.0;
@@ -86,7 +86,7 @@ class Projection2d {
       tp::NavGrid g = tp::project(map_, params_);
       if (g.rejected_blocks) svc_.reject("rejected_blocks", std::to_string(g.rejected_blocks) +
                                                                 " blocks outside the region or not finite");
-      // The grid's time is the snapshot's: no wall clock in the data path (DESIGN §2).
+      // The grid's time is the snapshot's: no wall clock in the data path (docs/design.md §2).
       tiltmap_lcm::nav_grid_t msg = tp::make_nav_grid_message(g, params_, snapshot_seq_, snapshot_utime_, compress_);
       svc_.lcm().publish(grid_channel_, &msg);
       svc_.heartbeat().count("grids_out");

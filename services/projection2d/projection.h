@@ -1,4 +1,4 @@
-// The 2D navigation grid sized to the robot (DESIGN §6): every cell of an MLS map classified as
+// The 2D navigation grid sized to the robot (docs/design.md §6): every cell of an MLS map classified as
 // free, obstacle, negative obstacle (a drop) or unknown.  A plain library: no LCM, no MRPT.
 //
 //   ProjectionParams p;  p.robot_size_m = 0.5;
@@ -34,7 +34,7 @@ namespace tiltmap::projection2d {
 
 enum CellClass : int8_t { kUnknown = 0, kFree = 1, kObstacle = 2, kNegative = 3 };
 
-// How the MLS map's TRAVERSABLE block flag (Triebel's rule, DESIGN §5) is used.
+// How the MLS map's TRAVERSABLE block flag (Triebel's rule, docs/design.md §5) is used.
 enum class TraversableRule : int {
   kIgnore = 0,   // every floor patch can support the robot
   kRequire = 1,  // a floor patch without the flag is an obstacle (rough ground)

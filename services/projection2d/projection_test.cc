@@ -1,4 +1,4 @@
-// Classification on synthetic MLS maps, one case each (DESIGN §6).
+// Classification on synthetic MLS maps, one case each (docs/design.md §6).
 #include "projection.h"
 
 #include <chrono>
@@ -305,7 +305,7 @@ TEST(Projection, RobotSizeChangesTheGridNotTheMap) {
 }
 
 TEST(Projection, Office400x400UnderAMillisecond) {
-  // A room-sized map: floor everywhere, walls round it, ~3000 more blocks (DESIGN §5's office).
+  // A room-sized map: floor everywhere, walls round it, ~3000 more blocks (docs/design.md §5's office).
   MapBuilder b(400, 400, 0.0f);
   for (int j = 0; j < 400; ++j)
     for (int i = 0; i < 400; ++i) {

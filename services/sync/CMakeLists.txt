@@ -1,4 +1,4 @@
-# sync: laser scans to world points (per-beam tilt, DH kinematics) and the sweeps (DESIGN §4).
+# sync: laser scans to world points (per-beam tilt, DH kinematics) and the sweeps (docs/design.md §4).
 add_library(tiltmap_sync_core STATIC
   tilt_profile.cc
   axis_history.cc

@@ -10,7 +10,7 @@
 namespace tiltmap::sync {
 
 struct AxisMove {
-  int64_t t0_utime = 0;         // the move's start (DESIGN §4: mean of before/after the command)
+  int64_t t0_utime = 0;         // the move's start (docs/design.md §4: mean of before/after the command)
   int64_t request_id = 0;
   TiltProfile profile;
   int64_t end_utime() const { return t0_utime + static_cast<int64_t>(profile.duration() * 1e6); }

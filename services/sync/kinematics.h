@@ -1,4 +1,4 @@
-// Where a reading lands: the corrected Denavit-Hartenberg chain of DESIGN §4, in closed form.
+// Where a reading lands: the corrected Denavit-Hartenberg chain of docs/design.md §4, in closed form.
 //
 //   S = m1(H + rθ, h0) · m2(V) · m3(L, R);  world = (S[0][3] + rx, S[1][3] + ry, S[2][3])
 //

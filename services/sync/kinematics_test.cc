@@ -57,7 +57,7 @@ TEST(Kinematics, OriginIsScanCentreBehindAndAboveTiltAxis) {
 }
 
 // A wall 2 m to the robot's left (y = ry + 2) is seen by the upright URG at steps above 384,
-// and its points must land at +y (DESIGN §4: the handedness correction).
+// and its points must land at +y (docs/design.md §4: the handedness correction).
 TEST(Kinematics, WallOnTheLeftLandsAtPlusY) {
   MountGeometry m;
   const double rx = 1.0, ry = 3.0, heading = 0.0;

@@ -73,7 +73,7 @@ void run_kernel(const ScanKernel& k, float* __restrict X, float* __restrict Y, f
     X[i] = rx + (cP * q0 - sP * lat);
     Y[i] = ry + (sP * q0 + cP * lat);
     Z[i] = h0 + (sV * fwd + up * cV);
-    // σ = max(10 mm, 1 %) (DESIGN §3), as (a + b + |a − b|)/2: no branch, so it vectorises.
+    // σ = max(10 mm, 1 %) (docs/design.md §3), as (a + b + |a − b|)/2: no branch, so it vectorises.
     const float s1 = r * 0.01f;
     const float s = 0.5f * ((s1 + 0.010f) + __builtin_fabsf(s1 - 0.010f));
     VAR[i] = s * s;

@@ -1,4 +1,4 @@
-// One laser scan to world points (DESIGN §4): for every reading its time, the pan and tilt at
+// One laser scan to world points (docs/design.md §4): for every reading its time, the pan and tilt at
 // that time from the moves in force, the robot pose at that time, and the DH chain.
 //
 // sync.algorithm chooses how the PTU's position is taken (so the three can be compared on the
@@ -49,7 +49,7 @@ struct PointBuffer {
   void reset_counters();
 };
 
-// σ(m) = max(10 mm, 1 % of m) (DESIGN §3), as a variance in m².
+// σ(m) = max(10 mm, 1 % of m) (docs/design.md §3), as a variance in m².
 inline double range_variance(double r_m) {
   const double s = r_m * 0.01 > 0.010 ? r_m * 0.01 : 0.010;
   return s * s;

@@ -1,4 +1,4 @@
-// When each reading of a URG-04LX scan was measured (DESIGN §4, the thesis' algorithm 3):
+// When each reading of a URG-04LX scan was measured (docs/design.md §4, the thesis' algorithm 3):
 // reading i of a scan starting (step 0) at t_s covers steps first_step + i·cluster ... ; its
 // time is that of its centre step, t_i = t_s + (first_step + i·cluster + (cluster−1)/2)/(1024 f).
 // For a full scan (first_step 44, cluster 1) that is t_s + (44 + i)/(1024 f).

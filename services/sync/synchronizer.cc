@@ -37,7 +37,7 @@ int64_t steady_us() {
 
 SyncOptions SyncOptions::from_config(const Config& c) {
   SyncOptions o;
-  // DESIGN §7 names (mm, deg), then sync's own.
+  // docs/design.md §7 names (mm, deg), then sync's own.
   o.mount.h0 = c.get_double("robot_laser_height", 1000.0) * 1e-3;
   o.mount.back = c.get_double("sync.tilt_axis_to_scan_centre_back", 50.0) * 1e-3;
   o.mount.up = c.get_double("sync.tilt_axis_to_scan_centre_up", 100.0) * 1e-3;
@@ -621,7 +621,7 @@ void Synchronizer::on_tick(int64_t now) {
     }
     if (last_scan_wall_ == 0 || since(last_scan_wall_) > opt_.laser_timeout_s || !(scan_period_s_ > 0))
       return fail_sweep("laser silent: no LASER_SCAN for " + std::to_string(opt_.laser_timeout_s) + " s");
-    // DESIGN §4: one revolution per tilt_inc, v = tilt_inc · f (f measured from the scan stream).
+    // docs/design.md §4: one revolution per tilt_inc, v = tilt_inc · f (f measured from the scan stream).
     const double v = request_.tilt_inc_rad / scan_period_s_;
     sweep_id_ = ++sweep_counter_;
     sweep_request_cmd_ = send_move(ptu_command_t::AXIS_TILT, 0, request_.tilt_end_rad, v);

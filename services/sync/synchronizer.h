@@ -1,6 +1,6 @@
 // The process layer of sync: LCM messages in, POINTS and the sweep's PTU commands out.  The
 // geometry lives in the library (scan_converter.h); this class only validates input, keeps the
-// histories, decides when a scan can be placed, and runs sweeps (DESIGN §4).
+// histories, decides when a scan can be placed, and runs sweeps (docs/design.md §4).
 #pragma once
 #include <cstdint>
 #include <deque>

@@ -1,7 +1,7 @@
-// Position of one PTU axis during one commanded move (DESIGN §4, corrected eq. 6.8 and 6.10).
+// Position of one PTU axis during one commanded move (docs/design.md §4, corrected eq. 6.8 and 6.10).
 //
 // The stepper starts and stops without a ramp up to its base speed vb, and changes speed at the
-// acceleration a above it.  From rest that gives the three cases of DESIGN §4: constant speed
+// acceleration a above it.  From rest that gives the three cases of docs/design.md §4: constant speed
 // (v <= vb), triangle (the move is too short to reach v) and trapezoid.  A move that replaces one
 // in its middle starts at the speed the axis already had along the new direction (start_speed;
 // negative: going the other way).  The mid-move model is the one shared with the PTU driver and

@@ -1,4 +1,4 @@
-"""./tiltmap: the user's entry point (DESIGN §8).  Subcommands are the modules of
+"""./tiltmap: the user's entry point (docs/design.md §8).  Subcommands are the modules of
 tiltmap.commands, so a stage adds its own command without touching this file."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Service parameters: one TOML file plus command-line overrides (DESIGN §2, §7).
+"""Service parameters: one TOML file plus command-line overrides (docs/design.md §2, §7).
 
 Same rules as the C++ side (services/common/tiltmap/config.h): dotted keys, `--set key=value`
 with the value parsed as TOML (a bare word is a string).

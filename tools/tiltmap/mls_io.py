@@ -1,5 +1,5 @@
 """The MLS map's files and columns (Python side of services/mls_map): snapshots as numpy
-columns, blocks.csv (DESIGN §8), checkpoint files (services/mls_map/checkpoint.h), and POINTS logs
+columns, blocks.csv (docs/design.md §8), checkpoint files (services/mls_map/checkpoint.h), and POINTS logs
 made from synthetic sweeps (tests and benchmarks)."""
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def decode_columns(snapshot: mls_snapshot_t) -> tuple[mls_block_list_t, dict[str
 
 # ----------------------------------------------------------------------------- blocks.csv
 def write_blocks_csv(body: mls_block_list_t, path: str | Path, plane_of_block=None) -> int:
-    """DESIGN §8: `i,j,x,y,z,variance,height,hits,kind,plane`, metres, kind h/v, plane id or -1.
+    """docs/design.md §8: `i,j,x,y,z,variance,height,hits,kind,plane`, metres, kind h/v, plane id or -1.
     z is the top of a vertical block, the mean of a horizontal one (as the body carries it).
     Returns the number of rows."""
     c = columns(body)

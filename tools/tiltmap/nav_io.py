@@ -1,4 +1,4 @@
-"""The navigation grid's files (DESIGN §8): nav_grid.gridmap (MRPT's own serialized
+"""The navigation grid's files (docs/design.md §8): nav_grid.gridmap (MRPT's own serialized
 COccupancyGridMap2D), nav_grid.pgm + nav_grid.yaml (map-server layout), nav_classes.pgm (0 unknown,
 1 free, 2 obstacle, 3 negative obstacle) and nav_grid.png (colours and a legend, via tiltmap.png)."""
 from __future__ import annotations
@@ -125,7 +125,7 @@ def legend_picture(picture: np.ndarray, entries: list[tuple[str, tuple[int, int,
 
 
 def write_nav_files(grid: NavGrid, out_dir: str | Path) -> dict[str, Path]:
-    """The nav_* files of DESIGN §8 for one grid; returns name -> path."""
+    """The nav_* files of docs/design.md §8 for one grid; returns name -> path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {k: out / k for k in ("nav_grid.gridmap", "nav_grid.pgm", "nav_grid.yaml", "nav_classes.pgm",

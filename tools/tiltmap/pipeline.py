@@ -1,4 +1,4 @@
-"""The main job: the whole service set on a bus, sweeps, then the files of DESIGN §8.
+"""The main job: the whole service set on a bus, sweeps, then the files of docs/design.md §8.
 
 `tiltmap run` (simulated devices from a scene, or the real ones), `tiltmap replay LOG --out DIR`
 and `tiltmap import CLOUD... --out DIR` differ only in where the data comes from; all three end in
@@ -177,7 +177,7 @@ def counters(hb: heartbeat_t | None) -> dict[str, int]:
 
 def write_outputs(out: Path, collected: Collected, log_path: Path | None, params: dict,
                   timings: dict[str, float], point_attributes: dict | None = None) -> dict:
-    """Writes the files of DESIGN §8 into `out` and returns the summary, plus the same map in the
+    """Writes the files of docs/design.md §8 into `out` and returns the summary, plus the same map in the
     formats other tools open (export_formats: points.pcd, blocks.ply, map.bt).  `point_attributes`:
     optional per-point arrays ("rgb" uint32 0x00RRGGBB, "intensity" float32) in the order the
     points went out on POINTS, for points.pcd."""
@@ -279,7 +279,7 @@ def run_session(command: str, out: Path, feed, *, config: Path = DEFAULT_CONFIG,
                 point_attributes: dict | None = None) -> int:
     """One run of the service set on its own bus, recorded into DIR/bus.lcmlog: start the services,
     `feed(session)` brings the data (sweeps, a replayed log, clouds), then the final map, planes and
-    grid are collected and the files of DESIGN §8 written (`point_attributes`: see write_outputs).
+    grid are collected and the files of docs/design.md §8 written (`point_attributes`: see write_outputs).
     Returns the exit code."""
     import lcm
 

@@ -1,4 +1,4 @@
-"""planes.json (DESIGN §8) from PLANES messages and back, the block -> plane map for the `plane`
+"""planes.json (docs/design.md §8) from PLANES messages and back, the block -> plane map for the `plane`
 column of blocks.csv, and what the planes stage is judged by: MLS-like block sets made from a
 scene (its faces or a simulated sweep) and the match of found planes against the scene's faces.
 
@@ -50,7 +50,7 @@ def write_planes_json(msg_or_list, path: str | Path) -> Path:
 
 
 def read_planes_json(path: str | Path) -> list[dict]:
-    """planes.json as a list of dicts; checks the DESIGN §8 keys so a bad file is a clear error."""
+    """planes.json as a list of dicts; checks the docs/design.md §8 keys so a bad file is a clear error."""
     planes = json.loads(Path(path).read_text())
     if not isinstance(planes, list):
         raise ValueError(f"{path}: planes.json must be a list")
@@ -79,7 +79,7 @@ def block_plane_map(planes, nblocks: int) -> np.ndarray:
 # ------------------------------------------------------------------ block sets like an MLS map
 def blocks_from_points(points: np.ndarray, sigma: np.ndarray | float = 0.01, cell_size: float = 0.05,
                        origin: tuple[float, float] | None = None) -> dict[str, np.ndarray]:
-    """What an MLS map holds for these hits, without ray carving (DESIGN §5, simplified): per cell,
+    """What an MLS map holds for these hits, without ray carving (docs/design.md §5, simplified): per cell,
     hits closer than cell_size in height form one block; a block is vertical when a hit lies
     beyond 3 sigma of its mean (height = span, z = top), else a horizontal patch (z = mean).
     Returns columns i, j, x, y, z, height, kind (0 h, 1 v), hits, variance, and cell_size, origin."""

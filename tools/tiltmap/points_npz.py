@@ -1,4 +1,4 @@
-"""points.npz (DESIGN §8) from the POINTS messages of an lcm-logger file.
+"""points.npz (docs/design.md §8) from the POINTS messages of an lcm-logger file.
 
 Arrays, one row per world point of the run, in log order:
   xyz      N×3 float32  world frame, m

@@ -1,4 +1,4 @@
-"""3D pictures of an MLS map (map.png, planes.png of DESIGN §8), in software, numpy only.
+"""3D pictures of an MLS map (map.png, planes.png of docs/design.md §8), in software, numpy only.
 
 Every block is drawn as a box of cell_size × cell_size × max(height, thin) (a horizontal patch is a
 thin slab around its mean z, a vertical block spans [z − height, z]) in an orthographic oblique
@@ -18,7 +18,7 @@ import numpy as np
 
 from .png import GLYPH_H, draw_text, text_width, write_png
 
-RED = (205, 45, 35)          # vertical blocks (DESIGN §8)
+RED = (205, 45, 35)          # vertical blocks (docs/design.md §8)
 BLUE = (40, 85, 205)         # horizontal blocks
 GREY = (150, 150, 150)       # blocks in no plane
 BACKGROUND = (255, 255, 255)
@@ -72,7 +72,7 @@ class BlockColumns:
 
     @classmethod
     def from_csv(cls, path: str | Path, cell_size: float | None = None) -> "BlockColumns":
-        """blocks.csv of DESIGN §8: i,j,x,y,z,variance,height,hits,kind,plane."""
+        """blocks.csv of docs/design.md §8: i,j,x,y,z,variance,height,hits,kind,plane."""
         rows = list(csv.DictReader(Path(path).open()))
         need = {"i", "j", "x", "y", "z", "height", "kind"}
         if rows and not need <= set(rows[0]):
@@ -87,7 +87,7 @@ class BlockColumns:
         plane = np.array([int(r.get("plane") or -1) for r in rows], np.int64)
         if cell_size is None:
             # Neighbouring cells' means differ by about a cell: the spread of x − i·cs is least
-            # at the right cell size; DESIGN's default first.
+            # at the right cell size; design.md's default first.
             cell_size = 0.05
             if len(rows) > 1 and np.ptp(i) > 0:
                 for cs in (0.05, 0.025, 0.1, 0.02, 0.04, 0.2):

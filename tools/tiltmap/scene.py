@@ -19,11 +19,11 @@ import numpy as np
 
 LABELS = ("floor", "wall", "ceiling", "table", "obstacle", "other")
 
-# URG-04LX (DESIGN §3)
+# URG-04LX (docs/design.md §3)
 STEPS_PER_REV = 1024
 FIRST_STEP, LAST_STEP, FRONT_STEP = 44, 725, 384
 MIN_RANGE_M, MAX_RANGE_M = 0.020, 5.600
-# The scan centre sits 50 mm behind and 100 mm above the tilt axis (DESIGN §4).
+# The scan centre sits 50 mm behind and 100 mm above the tilt axis (docs/design.md §4).
 SENSOR_BACK_M, SENSOR_UP_M = 0.050, 0.100
 
 
@@ -330,7 +330,7 @@ def beam_origin_and_direction(pan: np.ndarray | float, tilt: np.ndarray | float,
 
 
 def sigma_of_range(range_m: np.ndarray) -> np.ndarray:
-    """Measurement standard deviation, DESIGN §3: max(10 mm, 1 % of the reading)."""
+    """Measurement standard deviation, docs/design.md §3: max(10 mm, 1 % of the reading)."""
     return np.maximum(0.010, 0.01 * np.asarray(range_m))
 
 

@@ -22,7 +22,7 @@ import lcm
 
 
 # A large receive buffer: snapshots are several datagrams, and one lost fragment loses the whole
-# message (DESIGN §2).  The kernel caps it at net.core.rmem_max.
+# message (docs/design.md §2).  The kernel caps it at net.core.rmem_max.
 RECV_BUF_BYTES = 4 << 20
 
 

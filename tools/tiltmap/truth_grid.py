@@ -1,4 +1,4 @@
-"""The navigation class every cell should have, from the scene's truth (DESIGN §6), and what a sweep
+"""The navigation class every cell should have, from the scene's truth (docs/design.md §6), and what a sweep
 could observe of it: the reference the projection's ≥ 97 % agreement is judged by.
 
 The physical class of a cell comes from the solid intervals on the vertical line through its centre

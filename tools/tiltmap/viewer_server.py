@@ -485,7 +485,7 @@ class ViewerServer:
 
 
 def with_receive_buffer(url: str, size: int = 4 << 20) -> str:
-    """Snapshots are megabytes of UDP fragments (DESIGN §2): a large socket buffer unless the URL
+    """Snapshots are megabytes of UDP fragments (docs/design.md §2): a large socket buffer unless the URL
     already sets one."""
     if url.startswith("udpm://") and "recv_buf_size" not in url:
         url += ("&" if "?" in url else "?") + f"recv_buf_size={size}"

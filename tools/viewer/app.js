@@ -1,6 +1,6 @@
 // tiltmap's live viewer: the MLS map, its planes, the nav grid, the robot and the PTU, the sweep's
 // progress and the services' heartbeats, fed by `tiltmap view` over a WebSocket (README.md here
-// has the protocol).  World frame: x forward, y left, z up, metres (DESIGN §2).
+// has the protocol).  World frame: x forward, y left, z up, metres (docs/design.md §2).
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
@@ -269,7 +269,7 @@ function placeRobot() {
   robot.position.set(pose.x, pose.y, 0);
   robot.rotation.z = pose.theta;
   head.rotation.z = ptu.pan;
-  // negative tilt looks down (DESIGN §4): the beam's direction in the head frame
+  // negative tilt looks down (docs/design.md §4): the beam's direction in the head frame
   beam.setDirection(new THREE.Vector3(Math.cos(ptu.tilt), 0, Math.sin(ptu.tilt)));
 }
 placeRobot();

@@ -1,4 +1,4 @@
-// Service parameters: one TOML file, overridden on the command line (DESIGN §2).
+// Service parameters: one TOML file, overridden on the command line (docs/design.md §2).
 //
 //   my_service --config sync.toml --set sync.algorithm=2 --set lcm_url=udpm://...
 //
@@ -44,7 +44,7 @@ class Config {
 };
 
 // The LCM URL a process uses: --set lcm_url=..., else $LCM_DEFAULT_URL, else LCM's default with
-// ttl=0 (this host only; DESIGN §1).
+// ttl=0 (this host only; docs/design.md §1).
 std::string lcm_url(const Config& config);
 
 }  // namespace tiltmap

@@ -1,4 +1,4 @@
-// Named counters and the once-a-second heartbeat_t every service publishes (DESIGN §2).
+// Named counters and the once-a-second heartbeat_t every service publishes (docs/design.md §2).
 #pragma once
 #include <cstdint>
 #include <map>

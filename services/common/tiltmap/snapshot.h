@@ -1,4 +1,4 @@
-// MLS snapshots on the wire: mls_snapshot_t.payload = zlib(mls_block_list_t), DESIGN §2, §5.
+// MLS snapshots on the wire: mls_snapshot_t.payload = zlib(mls_block_list_t), docs/design.md §2, §5.
 // One encoder and one validating decoder for the map server and every consumer.
 #pragma once
 #include <stdexcept>

@@ -1,4 +1,4 @@
-// zlib for big messages (DESIGN §2: snapshots and grids are compressed to fit UDP datagrams).
+// zlib for big messages (docs/design.md §2: snapshots and grids are compressed to fit UDP datagrams).
 #pragma once
 #include <cstdint>
 #include <stdexcept>

@@ -1,4 +1,4 @@
-"""./tiltmap grid: the navigation grid (DESIGN §6, §8).
+"""./tiltmap grid: the navigation grid (docs/design.md §6, §8).
 
   tiltmap grid save DIR [--from LOG] [--timeout S]     the nav_* files of the next (or the log's last) NAV_GRID
   tiltmap grid params --robot-size M [--step-height M] re-project the last map for another robot
@@ -104,7 +104,7 @@ def _params(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("grid", help="the 2D navigation grid: save its files, change the robot size")
     sub = p.add_subparsers(dest="grid_command", metavar="ACTION")
-    s = sub.add_parser("save", help="write nav_grid.gridmap/.png/.pgm/.yaml and nav_classes.pgm (DESIGN §8)")
+    s = sub.add_parser("save", help="write nav_grid.gridmap/.png/.pgm/.yaml and nav_classes.pgm (docs/design.md §8)")
     s.add_argument("dir", help="output directory")
     s.add_argument("--from", dest="from_log", metavar="LOG", help="take the last NAV_GRID of an lcm-logger file")
     s.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for a NAV_GRID on the bus")

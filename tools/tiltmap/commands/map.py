@@ -2,7 +2,7 @@
 
   save FILE     ask the server for its whole map, write it locally as a checkpoint-format file
   load FILE     send a checkpoint-format file to the server on MLS_LOAD (it replaces its map)
-  export DIR    write the server's map (or --from FILE) as DIR/blocks.csv (DESIGN §8)
+  export DIR    write the server's map (or --from FILE) as DIR/blocks.csv (docs/design.md §8)
   status        the server's heartbeat counters and the map's size
 """
 from __future__ import annotations
@@ -167,7 +167,7 @@ def register(subparsers) -> None:
     s = sub.add_parser("load", parents=[common], help="replace the server's map with FILE (checkpoint format)")
     s.add_argument("file")
     s.set_defaults(func=_wrap(run_load))
-    s = sub.add_parser("export", parents=[common], help="write DIR/blocks.csv (DESIGN §8)")
+    s = sub.add_parser("export", parents=[common], help="write DIR/blocks.csv (docs/design.md §8)")
     s.add_argument("dir")
     s.add_argument("--from", dest="from_file", default=None, help="a checkpoint file instead of the server")
     s.set_defaults(func=_wrap(run_export))

@@ -1,4 +1,4 @@
-"""./tiltmap planes FILE_OR_LOG [--out DIR]: the planes of a saved map, offline (DESIGN §6, §8).
+"""./tiltmap planes FILE_OR_LOG [--out DIR]: the planes of a saved map, offline (docs/design.md §6, §8).
 FILE is a snapshot, a checkpoint (an mls_block_list_t, raw or zlib) or a run's blocks.csv; LOG is
 an lcm log with MLS_SNAPSHOTs (the last one, or --snapshot N).  Runs the C++ tiltmap-planes
 binary with the stage's own defaults and writes DIR/planes.json."""

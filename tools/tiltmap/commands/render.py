@@ -1,4 +1,4 @@
-"""`tiltmap render INPUT --out DIR`: map.png and planes.png (DESIGN §8) from a map on disk.
+"""`tiltmap render INPUT --out DIR`: map.png and planes.png (docs/design.md §8) from a map on disk.
 
 INPUT is one of: an lcm log (the last MLS_SNAPSHOT in it, with the PLANES of that snapshot), a
 snapshot file (an encoded mls_snapshot_t), a checkpoint (an encoded mls_block_list_t, raw or

@@ -1,6 +1,6 @@
 """`./tiltmap replay` (= tools/replay): publish a recorded log again with lcm-logplayer, at a speed
 factor, optionally only some channels.  With --out DIR: run the stages downstream of the log's data
-under the supervisor, feed them the log, and write the files of a run (DESIGN §8) into DIR."""
+under the supervisor, feed them the log, and write the files of a run (docs/design.md §8) into DIR."""
 from __future__ import annotations
 
 import argparse

@@ -1,5 +1,5 @@
 """./tiltmap run: the whole service set on the simulated devices (or the real ones), sweeps, and
-the files of DESIGN §8."""
+the files of docs/design.md §8."""
 from __future__ import annotations
 
 import argparse

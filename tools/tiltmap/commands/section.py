@@ -1,4 +1,4 @@
-"""./tiltmap section: cuts of the MLS map (DESIGN §5, §6) as rasters (.npy) and pictures (.png).
+"""./tiltmap section: cuts of the MLS map (docs/design.md §5, §6) as rasters (.npy) and pictures (.png).
 
   tiltmap section horizontal --z Z            the cells at height Z: occupied, seen empty, unknown
   tiltmap section vertical --from X,Y --to X,Y   a vertical cut along a segment (z up)

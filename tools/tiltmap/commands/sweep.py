@@ -1,5 +1,5 @@
 """./tiltmap sweep: ask sync for a tilt sweep (SWEEP_REQUEST) and follow SWEEP_STATUS with a
-progress bar until DONE (exit 0) or FAILED / timeout (exit 1).  Defaults: DESIGN §7
+progress bar until DONE (exit 0) or FAILED / timeout (exit 1).  Defaults: docs/design.md §7
 (-45 .. 15 deg by 0.5 deg per laser revolution, pan 0)."""
 from __future__ import annotations
 
