@@ -1,5 +1,6 @@
 """devsim's PTU-46 emulator on a real pty through pyserial: the ASCII command set byte for byte,
-limits, await, slaved execution, halt, reset, and the motion against the DESIGN §4 formulas."""
+limits, await, slaved execution, halt, reset, and the motion (devsim's own stepper physics)
+against the DESIGN §4 formulas.  tests/test_ptu_physics.py judges the driver's model by it."""
 import math
 import time
 
@@ -95,7 +96,8 @@ def test_await_returns_when_the_move_ends(unit):
         got += p.read(100)
     dt = time.monotonic() - t
     assert got == b"*\r\n*\r\n"
-    assert unit.ptu.axes["P"].current().duration == pytest.approx(expect, abs=1e-9)
+    ax = unit.ptu.axes["P"]
+    assert ax.model.rest_time() - ax.last_command_t == pytest.approx(expect, abs=1e-9)
     assert expect - 0.03 < dt < expect + 0.3          # never early; late only by the host's load
     assert talk(p, b"PP ") == b"* 5000\r\n"
 
@@ -123,8 +125,14 @@ def test_halt_decelerates_to_the_base_speed(unit):
     time.sleep(0.3)
     b = int(talk(p, b"PP ")[2:])
     assert a == b and 500 < a < 2000                     # stopped well short of 10000
-    ax = unit.ptu.axes["P"].current()
-    assert ax.segments[-1].acc == pytest.approx(-8000)   # the stop was a deceleration at a
+    model = unit.ptu.axes["P"].model
+    halted = model.last_command_t
+    assert abs(model.velocity(halted)) == pytest.approx(2000)
+    braking = [p for p in model.pieces(halted) if p[3] != 0]
+    assert braking and all(p[3] == pytest.approx(-8000) for p in braking)   # a deceleration at a
+    # ... from 2000 to the base speed 1000: (2000² − 1000²) / (2 · 8000) steps, then a stop
+    assert model.rest_time() - halted == pytest.approx(0.125, abs=1e-9)
+    assert model.position(model.rest_time()) - model.position(halted) == pytest.approx(187.5, abs=1e-6)
 
 
 def test_reset_prints_the_limit_hits_and_homes(unit):
@@ -151,42 +159,50 @@ def test_the_tilt_at_any_instant_matches_design_section_4_to_0_01_deg(unit):
             (b"TS3000 TB200 TA4000 TP-2500 ", -3000, -2500, 3000, 200, 4000),  # triangle
             (b"TS389 TB1000 TP-1500 ", -2500, -1500, 389, 1000, 4000)):          # v < vb: constant
         talk(p, cmd, settle=0.05)
-        move = ptu.axes["T"].current()
-        assert move.p0 == init and move.target == end
-        taus = np.linspace(-0.1, move.duration + 0.2, 4000)
-        _, tilt = ptu.pan_tilt_at(move.t0 + taus)
+        ax = ptu.axes["T"]
+        t0 = ax.last_command_t
+        duration = ax.model.rest_time() - t0
+        assert ax.model.position(t0) == init and ax.target == end
+        taus = np.linspace(-0.1, duration + 0.2, 4000)
+        _, tilt = ptu.pan_tilt_at(t0 + taus)
         want = tilt_formula(taus, init, end, v, vb, a) * RES_DEG
         assert np.max(np.abs(np.degrees(tilt) - want)) < 0.01
-        time.sleep(move.duration + 0.05)
+        time.sleep(duration + 0.05)
     # and what the unit reports over the line follows the same curve (to a step)
     talk(p, b"TS2000 TB1000 TA8000 ")
     t_cmd = time.monotonic()
     p.write(b"TP-3000 ")
     assert read_line(p, 1) == b"*\r\n"
-    move = ptu.axes["T"].current()
+    t0 = ptu.axes["T"].last_command_t
+    duration = ptu.axes["T"].model.rest_time() - t0
     errors = []
-    while time.monotonic() - t_cmd < move.duration + 0.1:
+    while time.monotonic() - t_cmd < duration + 0.1:
         t1 = unit.clock.now()
         p.write(b"TP ")
         line = read_line(p, 1)
         t2 = unit.clock.now()
         if line.startswith(b"* "):
             pos = int(line[2:])
-            lo, hi = sorted(tilt_formula(np.array([t1, t2]) - move.t0, -1500, -3000, 2000, 1000, 8000))
+            lo, hi = sorted(tilt_formula(np.array([t1, t2]) - t0, -1500, -3000, 2000, 1000, 8000))
             errors.append(max(lo - pos, pos - hi, 0))
     assert len(errors) > 20 and max(errors) <= 1.0
 
 
-def test_speed_change_mid_move_follows_the_shared_model(unit):
+def test_speed_change_mid_move_takes_effect_from_the_current_state(unit):
+    """Cruising at 2000, told 500 (below the base speed 1000): the controller carries on from
+    where it is at the speed it has, brakes at a to the base speed, then runs at 500."""
     p = unit.port
     talk(p, b"ED FT TS2000 TP-3000 ", settle=0.4)
-    before = unit.ptu.axes["T"].current()
+    ax = unit.ptu.axes["T"]
+    start = ax.last_command_t
     talk(p, b"TS500 ", settle=0.0)
-    after = unit.ptu.axes["T"].current()
-    assert after.t0 > before.t0 and after.target == -3000
-    pos0, vel0 = before.state(after.t0)
-    assert after.p0 == pytest.approx(pos0) and after.u0 == pytest.approx(abs(vel0))
-    assert abs(after.velocity(after.t0 + 0.2)) == pytest.approx(500)   # 500 <= base: instant
+    t_c = ax.last_command_t
+    assert t_c > start + 0.3 and ax.target == -3000
+    m = ax.model
+    assert m.velocity(t_c - 1e-6) == pytest.approx(-2000) and m.velocity(t_c) == pytest.approx(-2000)
+    assert m.position(t_c + 1e-9) == pytest.approx(m.position(t_c - 1e-9), abs=1e-5)
+    assert m.velocity(t_c + 0.0625) == pytest.approx(-1500)    # halfway down at 8000 steps/s²
+    assert m.velocity(t_c + 0.2) == pytest.approx(-500)        # 1000 -> 500: at once
 
 
 def test_offsets_delta_speed_axis_halts_axis_resets_and_the_rest(unit):
@@ -204,7 +220,7 @@ def test_offsets_delta_speed_axis_halts_axis_resets_and_the_rest(unit):
     pan1 = talk(p, b"PP ")
     time.sleep(0.2)
     assert talk(p, b"PP ") == pan1 and int(pan1[2:]) < 5000   # pan halted ...
-    assert unit.ptu.axes["T"].current().target == 2000         # ... the tilt not
+    assert unit.ptu.axes["T"].target == 2000 and unit.ptu.axes["T"].model.target == 2000   # ... the tilt not
     assert talk(p, b"HT ") == b"*\r\n"
     t = time.monotonic()
     p.write(b"RT ")

@@ -1,9 +1,10 @@
 """Direct mode (--emit-points): the world points of sweeps, straight onto POINTS, without the
 devices, drivers or sync: for the map, planes and projection stages' accuracy tests.
 
-Stop-and-go: one revolution at each tilt, the unit at rest.  Continuous: the tilt moves from
-init to end at one tilt_inc per revolution (DESIGN §4 profile with the unit's base speed and
-acceleration) and every reading is placed at its own instant."""
+Stop-and-go: one revolution at each tilt, the unit at rest.  Continuous: the tilt is commanded
+from init to end at one tilt_inc per revolution and moves by devsim's own stepper physics
+(stepper.py, with the unit's base speed and acceleration); every reading is placed at its own
+instant."""
 from __future__ import annotations
 
 import math
@@ -11,10 +12,11 @@ import time
 
 import numpy as np
 
-from tiltmap.ptu_driver.profile import AxisMove
 from tiltmap.scene import (FIRST_STEP, LAST_STEP, MAX_RANGE_M, MIN_RANGE_M, STEPS_PER_REV, Scene,
                            beam_origin_and_direction, sigma_of_range)
 from tiltmap_lcm import point_cloud_t
+
+from .stepper import DEFAULT_TICK_S, StepperAxis
 
 SCAN_HZ = 10.0
 
@@ -22,23 +24,28 @@ SCAN_HZ = 10.0
 def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_inc_deg: float,
                 pan_deg: float, noise_scale: float, rng: np.random.Generator,
                 continuous: bool = False, t_start: float = 0.0, base_speed_deg_s: float = 12.857,
-                accel_deg_s2: float = 102.86, upside_down: bool = False):
+                accel_deg_s2: float = 102.86, upside_down: bool = False,
+                tick_s: float = DEFAULT_TICK_S):
     """Yields, per revolution: (scan start sim time, points, origins per point, variance, dt_s)."""
     steps = np.arange(FIRST_STEP, LAST_STEP + 1)
     period = 1.0 / SCAN_HZ
     span = tilt_end_deg - tilt_init_deg
     n = int(round(abs(span) / tilt_inc_deg)) + 1
-    move = None
+    axis = None
     if continuous:
         v = tilt_inc_deg * SCAN_HZ                       # DESIGN §4: v = tilt_inc · f
-        move = AxisMove(t_start, tilt_init_deg, tilt_end_deg, v, base_speed_deg_s, accel_deg_s2)
-        n = int(math.floor(move.duration / period)) + 1
+        # the whole sweep is integrated at once and read back scan by scan: keep all of it
+        axis = StepperAxis(t_start, tilt_init_deg, v, base_speed_deg_s, accel_deg_s2, tick_s,
+                           keep_s=math.inf)
+        axis.command(t_start, target=tilt_end_deg)
+        duration = axis.rest_time() - t_start
+        n = int(math.floor(duration / period + 1e-9)) + 1
     sign = 1.0 if span >= 0 else -1.0
     dt = steps / (STEPS_PER_REV * SCAN_HZ)
     for k in range(n):
         ts = t_start + k * period
         if continuous:
-            tilt = np.radians(move.positions(ts + dt))
+            tilt = np.radians(axis.positions(ts + dt))
         else:
             tilt = np.full(len(steps), math.radians(tilt_init_deg + sign * k * tilt_inc_deg))
         o, d = beam_origin_and_direction(math.radians(pan_deg), tilt, steps, scene.robot, scene.h0,
@@ -86,7 +93,7 @@ def emit_points(args, scene: Scene, clock, publish, counters, stop_event) -> int
                 rng, continuous=args.sweep_mode == "continuous", t_start=t0,
                 base_speed_deg_s=args.ptu_base_speed * args.ptu_resolution / 3600.0,
                 accel_deg_s2=args.ptu_accel * args.ptu_resolution / 3600.0,
-                upside_down=args.laser_upside_down)):
+                upside_down=args.laser_upside_down, tick_s=args.ptu_tick_ms / 1000.0)):
             if stop_event.is_set():
                 return 0
             if args.rate_hz > 0:

@@ -85,6 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--ptu-upper-speed", type=int, default=PtuModel.upper_speed, help="steps/s")
     u.add_argument("--ptu-command-ms", type=float, default=0.0,
                    help="processing time of one PTU command (ms)")
+    u.add_argument("--ptu-command-latency-ms", type=float, default=0.0,
+                   help="from the reply to a motion command to the instant the controller acts "
+                        "on it (ms)")
+    u.add_argument("--ptu-command-jitter-ms", type=float, default=0.0,
+                   help="plus a uniform [0, J] ms per command")
+    u.add_argument("--ptu-tick-ms", type=float, default=PtuModel.tick_s * 1000.0,
+                   help="update period of the stepper controller (ms), default %(default)s")
     u.add_argument("--ptu-reset-s", type=float, default=PtuModel.reset_s)
     d = p.add_argument_group("direct mode")
     d.add_argument("--emit-points", action="store_true",
@@ -152,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.emit_points and not (args.tilt_inc > 0 and args.sweeps >= 0):
         print("devsim: --tilt-inc must be > 0", file=sys.stderr)
         return 2
+    if not (0 < args.ptu_tick_ms <= 1.0 and args.ptu_command_latency_ms >= 0
+            and args.ptu_command_jitter_ms >= 0):
+        print("devsim: want 0 < --ptu-tick-ms <= 1 and non-negative latency and jitter",
+              file=sys.stderr)
+        return 2
 
     from tiltmap.service import Service
     config = config_from_args(args)
@@ -186,11 +198,14 @@ def main(argv: list[str] | None = None) -> int:
     model = PtuModel(resolution_arcsec=args.ptu_resolution, base_speed=args.ptu_base_speed,
                      accel=args.ptu_accel, desired_speed=args.ptu_speed,
                      upper_speed=args.ptu_upper_speed, command_ms=args.ptu_command_ms,
-                     reset_s=args.ptu_reset_s)
+                     reset_s=args.ptu_reset_s,
+                     command_latency_s=args.ptu_command_latency_ms / 1000.0,
+                     command_jitter_s=args.ptu_command_jitter_ms / 1000.0,
+                     tick_s=args.ptu_tick_ms / 1000.0)
     links: list[PtyLink] = []
     threads = []
     ptu_link = PtyLink(args.ptu_link) if args.ptu_link else PtyLink("/nonexistent/devsim-ptu")
-    ptu = PtuEmulator(ptu_link, clock, model, set(args.ptu_fail), service.counters)
+    ptu = PtuEmulator(ptu_link, clock, model, set(args.ptu_fail), service.counters, args.seed)
     devices = []
     if args.ptu_link:
         links.append(ptu_link)

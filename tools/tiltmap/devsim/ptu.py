@@ -1,23 +1,24 @@
 """The PTU-46 emulator: the Directed Perception ASCII command set on a pseudo-terminal
-(/work/shared/protocols.md B and D): echo of every character as it arrives, terse/verbose
+(the maker's command reference, and what MRPT's CPtuDPerception expects of it): echo of every character as it arrives, terse/verbose
 feedback, limits with their `!` errors, immediate/slaved execution, await, halt, reset, and
-each axis moving by the stepper profile of DESIGN §4 and the shared mid-move model
-(tiltmap.ptu_driver.profile, the same code the driver uses to describe moves)."""
+each axis moved by devsim's own stepper physics (stepper.py: a controller stepped at a fine
+tick, independent of the driver's closed-form model of a move), with an optional latency and
+jitter between a command and the instant the controller acts on it."""
 from __future__ import annotations
 
 import math
 import select
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from tiltmap.ptu_driver import protocol
-from tiltmap.ptu_driver.profile import AxisMove, resting, retarget, stopping_point
 from tiltmap.ptu_driver.protocol import PtuCommand, PtuProtocolError, verbose_text
 
 from .clock import SimClock
 from .link import PtyLink
+from .stepper import DEFAULT_TICK_S, StepperAxis
 
 VERSION = "Pan-Tilt Controller v2.14.0, (C)2006 Directed Perception, Inc., All Rights Reserved"
 ARCSEC_PER_STEP = 46.2857          # PTU-46-17.5: 0.012857 deg a step (configurable)
@@ -35,7 +36,12 @@ class PtuModel:
     upper_speed: int = 12000
     lower_speed: int = 31
     reset_s: float = 1.5           # a reset calibration (limit hits spread over it, gaps < 1 s)
-    command_ms: float = 0.0        # processing time of one command
+    command_ms: float = 0.0        # processing time of one command (input waits meanwhile)
+    # between the reply to a motion command and the instant the controller acts on it: the
+    # latency plus a jitter uniform in [0, jitter] per command (0 = at once)
+    command_latency_s: float = 0.0
+    command_jitter_s: float = 0.0
+    tick_s: float = DEFAULT_TICK_S  # the stepper controller's update period
 
 
 @dataclass
@@ -48,44 +54,26 @@ class Axis:
     accel: int
     upper: int
     lower: int
+    model: StepperAxis             # the axis' physics (steps, seconds)
     target: int = 0
-    history: list[AxisMove] = field(default_factory=list)
     version: int = 0               # +1 on every move: lets the laser know its readings are stale
-
-    def current(self) -> AxisMove:
-        return self.history[-1]
-
-    def start(self, move: AxisMove) -> None:
-        self.version += 1
-        self.history.append(move)
-        if len(self.history) > 64:
-            del self.history[:len(self.history) - 64]
+    last_command_t: float = 0.0    # when the controller acted on the last motion command
 
     def state(self, t: float) -> tuple[float, float]:
-        for m in reversed(self.history):
-            if m.t0 <= t:
-                return m.state(t)
-        return self.history[0].state(t)
+        return self.model.state(t)
 
     def positions(self, times: np.ndarray) -> np.ndarray:
         """Vectorised position at many instants (the laser's readings)."""
-        times = np.asarray(times, dtype=float)
-        out = np.full(times.shape, self.history[0].p0)
-        for m in self.history:
-            if m.t0 > times.max():
-                break
-            mask = times >= m.t0
-            if not mask.any():
-                continue
-            out = np.where(mask, m.positions(times), out)
-        return out
+        return self.model.positions(times)
 
 
 class PtuEmulator:
     def __init__(self, link: PtyLink, clock: SimClock, model: PtuModel | None = None,
-                 fail_commands: set[str] | None = None, counters=None):
+                 fail_commands: set[str] | None = None, counters=None, seed: int = 0):
         self.link, self.clock = link, clock
         self.model = model or PtuModel()
+        self.rng = np.random.default_rng(seed + 104729)
+        self.last_effect = -math.inf   # the controller acts on commands in their order
         self.fail_commands = {c.upper() for c in (fail_commands or set())}
         self.counters = counters if counters is not None else {}
         self.stop_event = threading.Event()
@@ -94,7 +82,8 @@ class PtuEmulator:
         self.word = bytearray()
         self.out: list[tuple[float, bytes]] = []
         self.busy_until = 0.0          # await / reset / processing: input waits
-        self.pending_await = False
+        self.pending_await = False     # an `A` waiting for both axes to come to rest
+        self.await_from = 0.0          # ... and not answered before this instant
         self.power_on(self.clock.now())
 
     # ------------------------------------------------------------------ state
@@ -111,10 +100,12 @@ class PtuEmulator:
         self.velocity_mode = False
         self.axes = {}
         for name, lim in (("P", m.pan_limits_deg), ("T", m.tilt_limits_deg)):
-            ax = Axis(name, self.steps_of_deg(lim[0]), self.steps_of_deg(lim[1]), m.desired_speed,
-                      m.base_speed, m.accel, m.upper_speed, m.lower_speed)
-            ax.start(resting(t, 0.0))
-            self.axes[name] = ax
+            stepper = StepperAxis(t, 0.0, m.desired_speed, m.base_speed, m.accel, m.tick_s)
+            self.axes[name] = Axis(name, self.steps_of_deg(lim[0]), self.steps_of_deg(lim[1]),
+                                   m.desired_speed, m.base_speed, m.accel, m.upper_speed,
+                                   m.lower_speed, stepper, last_command_t=t)
+        self.last_effect = t
+        self.pending_await = False
         self.generation = getattr(self, "generation", 0) + 1000
         self.slaved_targets: dict[str, int] = {}
 
@@ -155,6 +146,8 @@ class PtuEmulator:
                 self.count("ptu_garbage")
         self.process_input()
         now = self.clock.now()
+        if self.pending_await:
+            self.check_await(now)
         while self.out and self.out[0][0] <= now:
             self.link.write(self.out.pop(0)[1])
 
@@ -164,6 +157,8 @@ class PtuEmulator:
             t = min(t, self.out[0][0])
         if self.inbuf and self.busy_until > now:
             t = min(t, self.busy_until)
+        if self.pending_await:
+            t = min(t, now + 0.01)
         return t
 
     def run(self) -> None:
@@ -252,9 +247,14 @@ class PtuEmulator:
             if speed < ax.lower:
                 self.err(t, f"Motor speed cannot be less than {ax.lower} pos/sec")
                 return
-            ax.speed = speed
-            if ax.current().moving(t):                 # changeable on the fly
-                self.move(ax, ax.target, t)
+            ax.speed = speed                            # changeable on the fly
+            te = self.effect_time(t)
+            moving = ax.model.moving(te)
+            ax.model.command(te, speed=float(speed), base=float(ax.base), accel=float(ax.accel))
+            ax.last_command_t = te
+            if moving:
+                ax.version += 1
+                self.count("ptu_moves")
             self.ok(t)
         elif what == "A":
             if v <= 0:
@@ -283,14 +283,35 @@ class PtuEmulator:
         else:                                           # N, X, R are read-only here
             self.err(t, "Illegal command argument")
 
+    def effect_time(self, t: float) -> float:
+        """When the controller acts on a motion command answered at t: after the latency and
+        its jitter, and never before the command before it."""
+        m = self.model
+        jitter = self.rng.uniform(0.0, m.command_jitter_s) if m.command_jitter_s > 0 else 0.0
+        self.last_effect = max(t + m.command_latency_s + jitter, self.last_effect)
+        return self.last_effect
+
     def move(self, ax: Axis, target: int, t: float) -> None:
+        """A new target from the state the axis has when the controller acts (speed, base speed
+        and acceleration as set now)."""
         ax.target = target
-        ax.start(retarget(ax.current(), t, float(target), float(ax.speed), float(ax.base),
-                          float(ax.accel)))
+        te = self.effect_time(t)
+        ax.model.command(te, target=float(target), speed=float(ax.speed), base=float(ax.base),
+                         accel=float(ax.accel))
+        ax.last_command_t = te
+        ax.version += 1
         self.count("ptu_moves")
 
-    def motion_end(self, t: float) -> float:
-        return max(max(ax.current().end_time for ax in self.axes.values()), t)
+    def check_await(self, now: float) -> None:
+        """`A` answers once both axes are at rest (the model is integrated a little ahead, so
+        the reply leaves at the instant they stop)."""
+        ends = [ax.model.rest_time(now + 0.1) for ax in self.axes.values()]
+        if any(e is None for e in ends):
+            return
+        end = max(ends + [self.await_from])
+        self.pending_await = False
+        self.busy_until = end
+        self.ok(end)
 
     def plain_command(self, cmd: PtuCommand, t: float) -> None:
         n = cmd.name
@@ -299,9 +320,10 @@ class PtuEmulator:
                 for axis, target in self.slaved_targets.items():
                     self.move(self.axes[axis], target, t)
                 self.slaved_targets.clear()
-            end = self.motion_end(t)
-            self.busy_until = end
-            self.ok(end)
+            self.await_from = max([t] + [ax.last_command_t for ax in self.axes.values()])
+            self.pending_await = True
+            self.busy_until = math.inf
+            self.check_await(self.clock.now())
         elif n == "I":
             self.immediate = True
             self.ok(t)
@@ -311,9 +333,14 @@ class PtuEmulator:
         elif n in ("H", "HP", "HT"):
             for axis in ("P", "T") if n == "H" else (n[1],):
                 ax = self.axes[axis]
-                stop = stopping_point(ax.current(), t)
-                if ax.current().moving(t):
-                    self.move(ax, int(round(stop)), t)
+                te = self.effect_time(t)
+                moving = ax.model.moving(te)
+                stop = ax.model.halt(te)                # brake at a to the base speed, stop
+                ax.last_command_t = te
+                if moving:
+                    ax.target = int(round(stop))
+                    ax.version += 1
+                    self.count("ptu_moves")
             self.ok(t)
         elif n in ("R", "RP", "RT"):
             self.reset(t, "PT" if n == "R" else n[1])
@@ -363,10 +390,13 @@ class PtuEmulator:
         dt = self.model.reset_s / (len(hits) + 1)
         for k, a in enumerate(hits):
             self.send(f"!{a}".encode(), t + dt * (k + 1))
-        end = t + self.model.reset_s
+        end = max(t + self.model.reset_s, self.last_effect)
+        self.last_effect = end
         for a in axes:
             ax = self.axes[a]
-            ax.start(resting(end, 0.0))
+            ax.model.place(end, 0.0)
+            ax.last_command_t = end
+            ax.version += 1
             ax.target = 0
         self.busy_until = end
         self.send(b"*\r\n", end)

@@ -1,7 +1,7 @@
 """The URG-04LX emulator: SCIP 2.0 (and the SCIP 1.1 start-up) on a pseudo-terminal, with the
 sensor's timing (a revolution every 60/rpm s on the device's own clock, reading s at
 T + s/(1024 f)), its 24-bit millisecond stamp (offset, drift, wrap) and its status codes
-(/work/shared/protocols.md A and D).  Uses the one SCIP codec of the laser driver."""
+(Hokuyo's C-42-03320B, and what MRPT's CHokuyoURG expects of it).  Uses the one SCIP codec of the laser driver."""
 from __future__ import annotations
 
 import math
