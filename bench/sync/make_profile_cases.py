@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Writes tests/data/sync_profile_midmove.json: positions of moves changed in their middle (any
 start speed, both directions, all three cases) computed by the PTU driver's shared model
-(services/ptu_driver/profile.py, the code devsim moves by), for sync_test to match in C++."""
+(services/ptu_driver/profile.py), for sync_test to match in C++."""
 import json
 import random
 import sys

@@ -158,8 +158,8 @@ TEST(TiltProfile, QuadraticOverWindowsMatchesPosition) {
 namespace tiltmap::sync {
 namespace {
 
-// The same mid-move model in both languages: sync's C++ against the PTU driver's Python (the code
-// devsim moves the emulated unit by), on random moves changed in their middle.
+// The same mid-move model in both languages: sync's C++ against the PTU driver's Python, on random
+// moves changed in their middle.
 TEST(TiltProfile, MatchesThePtuDriversSharedModel) {
   std::ifstream probe("tests/data/sync_profile_midmove.json");
   ASSERT_TRUE(probe.good()) << "run from the repository root";
