@@ -15,7 +15,7 @@ APT_PACKAGES := cmake ninja-build g++ make pkg-config python3 python3-venv pytho
 
 LCM_TYPES := $(wildcard lcmtypes/*.lcm)
 
-.PHONY: setup apt venv lcmgen build sanitize viewer demo test test-fast golden bench spy soak reliability-report clean
+.PHONY: setup apt venv lcmgen build sanitize viewer demo test test-fast golden bench spy soak reliability-report mutants clean
 
 setup: apt venv lcmgen build viewer
 
@@ -100,6 +100,12 @@ soak: setup
 
 reliability-report: setup
 	tools/netns-run $(PY) tools/reliability_report.py
+
+# Tests that can fail: each deliberate bug in tests/mutants/*.patch is applied to a scratch clone of
+# HEAD (never to this tree), and the tests it names must pass unpatched and fail patched
+# (tests/mutants/README.md).  Run by hand, not by `make test`: a few minutes.
+mutants: venv lcmgen
+	$(PY) tests/mutants/run.py $(MUTANTS_ARGS)
 
 clean:
 	rm -rf $(BUILD) $(STAMP)
