@@ -43,11 +43,30 @@ class Collected:
 _request_ids = itertools.count(int(time.time()) % 100000 * 1000)
 
 
-def progress_bar(fraction: float, text: str, width: int = 30) -> None:
+_progress_logged: dict[str, int] = {}
+
+
+def progress_bar(fraction: float, text: str, width: int = 30, key: str = "progress") -> None:
+    """A bar redrawn in place on a terminal; in a log (stderr not a terminal) one plain line each
+    time `key`'s progress passes another tenth, so logs stay readable."""
     fraction = min(max(fraction, 0.0), 1.0)
-    filled = int(round(fraction * width))
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}% {text}   ")
+    if sys.stderr.isatty():
+        filled = int(round(fraction * width))
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}% {text}   ")
+    else:
+        tenth = int(fraction * 10)
+        if _progress_logged.get(key) == tenth:
+            return
+        _progress_logged[key] = tenth
+        sys.stderr.write(f"{key}: {fraction * 100:3.0f}% {text}\n")
     sys.stderr.flush()
+
+
+def progress_end(key: str = "progress") -> None:
+    """Ends a bar: a new line on a terminal; in a log the next bar of `key` starts afresh."""
+    _progress_logged.pop(key, None)
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
 
 
 def listen_outputs(url: str) -> Listener:
@@ -106,10 +125,10 @@ def _one_sweep(listener: Listener, publish, label: str, pan_deg: float, tilt_ini
             mine = [s for s in listener.messages["SWEEP_STATUS"][seen:] if s.request_id == req.request_id]
         if mine and mine[-1] is not final:
             final = mine[-1]
-            progress_bar(final.progress, f"{label}: {final.scans} scans")
+            progress_bar(final.progress, f"{final.scans} scans", key=label)
             if final.state in (sweep_status_t.DONE, sweep_status_t.FAILED):
                 break
-    sys.stderr.write("\n")
+    progress_end(label)
     if final is None or final.state not in (sweep_status_t.DONE, sweep_status_t.FAILED):
         raise RunError(f"{label}: no DONE/FAILED on SWEEP_STATUS within {timeout_s:.0f} s "
                        "(is sync running? see the service logs)")

@@ -243,9 +243,9 @@ def main(args: argparse.Namespace) -> int:
                 session.publish("POINTS", msg)
                 seq += 1
                 sent += msg.npoints
-                pipeline.progress_bar(sent / max(total, 1), f"{sent} points")
+                pipeline.progress_bar(sent / max(total, 1), f"{sent} points", key="import")
                 time.sleep(0.01)  # pace the datagrams (200 k points/s) so no receiver's socket buffer overflows
-        sys.stderr.write("\n")
+        pipeline.progress_end("import")
         session.timings["insert_s"] = time.monotonic() - t0
         session.check = check
 

@@ -28,15 +28,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _bar(fraction: float, text: str) -> None:
-    width = 40
-    full = int(round(max(0.0, min(1.0, fraction)) * width))
-    sys.stderr.write(f"\r[{'#' * full}{'.' * (width - full)}] {100 * fraction:5.1f}%  {text}   ")
-    sys.stderr.flush()
-
-
 def run(args) -> int:
     import lcm
+    from tiltmap.pipeline import progress_bar, progress_end
     from tiltmap.testbus import Listener
     from tiltmap_lcm import sweep_request_t, sweep_status_t
 
@@ -84,12 +78,12 @@ def run(args) -> int:
                 continue
             last = mine[-1]
             if not args.quiet:
-                _bar(last.progress, f"pan {last.pan_index + 1}/{last.npans} "
-                                    f"{names.get(last.state, '?')}, {last.scans} scans")
+                progress_bar(last.progress, f"pan {last.pan_index + 1}/{last.npans} "
+                                            f"{names.get(last.state, '?')}, {last.scans} scans", key="sweep")
             if last.state in (sweep_status_t.DONE, sweep_status_t.FAILED):
                 break
         if not args.quiet:
-            sys.stderr.write("\n")
+            progress_end("sweep")
         if last is None:
             print(f"tiltmap sweep: no SWEEP_STATUS within {timeout:.0f} s (is tiltmap-sync running on "
                   f"{url}?)", file=sys.stderr)
