@@ -24,6 +24,7 @@ import collections
 import ctypes
 import errno
 import os
+import re
 import select
 import signal
 import subprocess
@@ -85,6 +86,41 @@ def exit_code_of(status: int) -> int:
     if os.WIFSIGNALED(status):
         return -os.WTERMSIG(status)
     return os.WEXITSTATUS(status) if os.WIFEXITED(status) else -1
+
+
+EARLY_LINES = 6  # lines of a service's own output quoted when it dies before it is ready
+
+
+def last_output_lines(log_path: Path, n: int = EARLY_LINES) -> list[str]:
+    """The last n lines a service wrote in its latest start (its log file, without the
+    supervisor's own `---` lines)."""
+    try:
+        with open(log_path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 16384))
+            text = f.read().decode(errors="replace")
+    except OSError:
+        return []
+    lines = text.splitlines()
+    starts = [k for k, line in enumerate(lines) if line.startswith("--- supervisor: start #")]
+    if starts:
+        lines = lines[starts[-1] + 1:]
+    return [line for line in lines if line.strip() and not line.startswith("--- supervisor:")][-n:]
+
+
+def early_death_text(run: "ServiceRun", ended_at: float | None) -> str:
+    """What a service that ended before it was ready last said, for the error: its last lines,
+    and the usual fix when they say the program lacks the project's Python packages."""
+    lines = last_output_lines(run.log_path)
+    after = f" {ended_at - run.started_at:.1f} s after its start," if ended_at is not None else ""
+    text = f"it ended{after} before it was ready"
+    if not lines:
+        return text + ", and wrote nothing"
+    text += "; its last lines:\n" + "\n".join(f"    | {line}" for line in lines)
+    if any(re.search(r"No module named '(lcm|tiltmap|tiltmap_lcm|numpy)\b", line) for line in lines):
+        text += ("\n    (run it with the project's Python, which has lcm, numpy and tiltmap: "
+                 "${python} in the service file, i.e. .venv/bin/python)")
+    return text
 
 
 @dataclass
@@ -430,7 +466,9 @@ class Supervisor:
                 if run.state == "failed":
                     return False, run.give_up_reason
                 if run.state == "exited":
-                    return False, f"it ended ({run.last_exit}) and its restart policy is {run.spec.restart!r}"
+                    early = early_death_text(run, None) if run.ready_at is None else ""
+                    return False, (f"it ended ({run.last_exit}) and its restart policy is {run.spec.restart!r}"
+                                   + (f"; {early}" if early else ""))
                 if self._stopping or self._interrupted:
                     return False, "the supervisor is stopping"
                 left = deadline - time.monotonic()
@@ -443,8 +481,26 @@ class Supervisor:
                                 f"{'/'.join(run.spec.ready_states)} (last: {heard[0].state!r}"
                                 + (f", {heard[0].detail!r}" if heard[0].detail else "") + ")")
                     extra = f", {run.restarts} restarts, last {run.last_exit}" if run.restarts else ""
-                    return False, f"{what} within {timeout:g} s (state {run.state}{extra})"
+                    why = f"{what} within {timeout:g} s (state {run.state}{extra})"
+                    if run.spec.ready == "heartbeat" and not (heard and heard[1] >= run.started_at):
+                        why += self._no_heartbeat_help(run)
+                    return False, why
                 self._cond.wait(min(left, 0.1))
+
+    def _no_heartbeat_help(self, run: ServiceRun) -> str:
+        """The rest of the one-line error for a program that never sent its heartbeat: what the
+        supervisor waits for and the two fixes (lock held)."""
+        name = run.spec.name
+        text = (f": the supervisor takes a service as ready at its first heartbeat_t named {name!r}; "
+                f"a program that sends none needs {name}.ready = \"started\" (--set {name}.ready=started), "
+                f"or write it with the stage kit (tiltmap.stage, docs/stages.md), which beats under the "
+                f"name the supervisor gives it ($TILTMAP_SERVICE_NAME)")
+        if run.pid is not None:
+            others = sorted({hb.name for hb, _ in self.heard.values()
+                             if hb.name != run.spec.ready_name and self._is_ours(hb.pid, run.pid)})
+            if others:
+                text += f"; its process beats as {', '.join(map(repr, others))} instead"
+        return text
 
     # --- the monitor thread --------------------------------------------------------------------
     def _monitor(self) -> None:
@@ -509,10 +565,11 @@ class Supervisor:
         if self._stopping or run.state == "stopping":
             run.state = "stopped"
             return
+        early = early_death_text(run, now) if run.ready_at is None else ""
         if spec.restart == "never" or (spec.restart == "on-failure" and code == 0):
             run.state = "exited"
-            self._say(f"{spec.name}: ended ({what}); restart = {spec.restart!r}, not restarted",
-                      level="warning" if code != 0 else "info")
+            self._say(f"{spec.name}: ended ({what}); restart = {spec.restart!r}, not restarted"
+                      + (f"; {early}" if early else ""), level="warning" if code != 0 else "info")
             return
         if now - run.started_at >= spec.backoff_reset_s:
             run.consecutive_failures = 0
@@ -524,7 +581,8 @@ class Supervisor:
             run.state = "failed"
             run.give_up_reason = (
                 f"gave up on {spec.name}: {len(run.failures)} failure{'s' if len(run.failures) != 1 else ''} within {spec.restart_window_s:g} s "
-                f"(max_restarts = {spec.max_restarts}), last: {what}; see {run.log_path}")
+                f"(max_restarts = {spec.max_restarts}), last: {what}; see {run.log_path}"
+                + (f"; {early}" if early else ""))
             self._say("GIVING UP: " + run.give_up_reason, level="error")
             self._publish_error(run.give_up_reason)
             return
@@ -532,7 +590,8 @@ class Supervisor:
         run.state = "backoff"
         run.next_start_at = now + delay
         self._say(f"{spec.name}: ended ({what}); restart in {delay:.2f} s "
-                  f"(failure {len(run.failures)} of at most {spec.max_restarts} within {spec.restart_window_s:g} s)",
+                  f"(failure {len(run.failures)} of at most {spec.max_restarts} within {spec.restart_window_s:g} s)"
+                  + (f"; {early}" if early and run.consecutive_failures == 1 else ""),
                   level="warning")
 
     def _mark_ready(self, run: ServiceRun, now: float) -> None:
