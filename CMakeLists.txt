@@ -2,6 +2,13 @@
 cmake_minimum_required(VERSION 3.20)
 project(tiltmap CXX C)
 
+# The project's version has one source, pyproject.toml's `version` (Python reads it there too);
+# the services print it for --version (services/common/version.cc).
+file(STRINGS ${CMAKE_SOURCE_DIR}/pyproject.toml TILTMAP_VERSION_LINES REGEX "^version *= *\"[^\"]+\"")
+list(GET TILTMAP_VERSION_LINES 0 TILTMAP_VERSION_LINE)
+string(REGEX REPLACE "^version *= *\"([^\"]+)\".*" "\\1" TILTMAP_VERSION "${TILTMAP_VERSION_LINE}")
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/pyproject.toml)
+
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON)

@@ -7,7 +7,11 @@ add_library(tiltmap_common STATIC
   log.cc
   service.cc
   snapshot.cc
+  version.cc
   zlib_codec.cc)
+# The project's version (TILTMAP_VERSION, read from pyproject.toml by the root CMakeLists.txt) is
+# compiled into version.cc only: a new version recompiles that one file.
+set_source_files_properties(version.cc PROPERTIES COMPILE_DEFINITIONS "TILTMAP_VERSION=\"${TILTMAP_VERSION}\"")
 target_include_directories(tiltmap_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(tiltmap_common PUBLIC tiltmap_lcm PkgConfig::TOMLPP ZLIB::ZLIB)
 

@@ -4,6 +4,7 @@
 #include <climits>
 #include <cerrno>
 #include <csignal>
+#include <cstdio>
 #include <stdexcept>
 
 namespace tiltmap {
@@ -16,12 +17,30 @@ Service::Service(const std::string& default_name, const Config& config)
     : name_(config.get_string("name", default_name)), config_(config) {
   set_log_name(name_);
   std::string url = lcm_url(config);
+  if (config.help_requested()) {
+    // --help: the same start-up, on a bus of this process only, silently (service.h).
+    set_log_quiet(true);
+    url = "memq://";
+  }
   lcm_ = std::make_unique<lcm::LCM>(url);
   if (!lcm_->good()) throw std::runtime_error("cannot open the LCM bus at " + url);
   heartbeat_ = std::make_unique<Heartbeat>(*lcm_, name_, config.get_string("heartbeat_channel", "HEARTBEAT"));
+  if (config.help_requested()) return;
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
   log_info("started on " + url);
+}
+
+bool Service::end_startup() {
+  if (startup_ended_) return !help_mode();
+  startup_ended_ = true;
+  if (help_mode()) {
+    std::fputs(config_.usage().c_str(), stdout);
+    std::fflush(stdout);
+    return false;
+  }
+  config_.check_known();
+  return true;
 }
 
 void Service::reject(const std::string& counter, const std::string& why) {
@@ -48,6 +67,7 @@ int Service::drain_pending(int max_messages, int64_t until_wall_us) {
 }
 
 int Service::run(const std::function<void(int64_t)>& on_tick, int tick_ms) {
+  if (!end_startup()) return 0;
   heartbeat_->maybe_publish(wall_utime(), true);
   while (!g_stop) {
     const int r = handle_one(tick_ms);

@@ -108,7 +108,9 @@ PlaneOptions options_from_config(const Config& c) {
   o.seed = uint64_t(c.get_int("planes.seed", 1));
   o.merge_distance_m = c.get_double("planes.merge_distance", 100.0) / 1000.0;
   // The sensor's position: robot_pos_x/y (mm, docs/design.md §7) when given, else unknown (no fan test).
-  if (c.has("planes.robot_pos_x") && c.has("planes.robot_pos_y")) {
+  // Both keys are asked for (has() declares a key, tiltmap/config.h), so either one alone is known.
+  const bool have_x = c.has("planes.robot_pos_x"), have_y = c.has("planes.robot_pos_y");
+  if (have_x && have_y) {
     o.sensor_x_m = c.get_double("planes.robot_pos_x", 0.0) / 1000.0;
     o.sensor_y_m = c.get_double("planes.robot_pos_y", 0.0) / 1000.0;
   }

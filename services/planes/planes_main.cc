@@ -223,8 +223,13 @@ int run_offline(const tiltmap::Config& config, const tp::PlaneOptions& options) 
 int main(int argc, char** argv) {
   try {
     tiltmap::Config config = tiltmap::Config::from_args(argc, argv);
+    config.add_usage(config.program() + " [--config FILE] [--set KEY=VALUE]... --offline FILE [--out planes.json] "
+                     "[--out_lcm FILE] [--snapshot_index N]   (offline: the planes of one saved map; takes the "
+                     "service's file, with no unknown-key check)");
     tp::PlaneOptions options = tp::options_from_config(config);
-    if (config.has("offline")) return run_offline(config, options);
+    // Offline is a tool that takes the service's file whole and uses the plane keys of it, so it does
+    // not check for unknown keys; the service does (Service::run).
+    if (config.has("offline") && !config.help_requested()) return run_offline(config, options);
 
     tiltmap::Service svc("planes", config);
     const std::string out_channel = config.get_string("planes.planes_channel", "PLANES");
@@ -232,9 +237,11 @@ int main(int argc, char** argv) {
     SnapshotHandler handler(worker, svc);
     svc.lcm().subscribe(config.get_string("planes.snapshot_channel", "MLS_SNAPSHOT"), &SnapshotHandler::on_snapshot,
                         &handler);
-    // Without robot_pos_x/y in the config, the sensor is where ROBOT_POSE says (the fan test).
+    // Without robot_pos_x/y in the config, the sensor is where ROBOT_POSE says (the fan test).  The
+    // channel's key is read either way: reading a key is what declares it (tiltmap/config.h).
+    const std::string pose_channel = config.get_string("planes.pose_channel", "ROBOT_POSE");
     if (!config.has("planes.robot_pos_x"))
-      svc.lcm().subscribe(config.get_string("planes.pose_channel", "ROBOT_POSE"), &SnapshotHandler::on_pose, &handler);
+      svc.lcm().subscribe(pose_channel, &SnapshotHandler::on_pose, &handler);
     for (const char* c : {"snapshots_in", "snapshots_processed", "snapshots_skipped", "rejected_snapshot",
                           "rejected_blocks_nan", "planes_out"})
       svc.heartbeat().count(c, 0);

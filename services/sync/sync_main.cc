@@ -14,6 +14,9 @@ int main(int argc, char** argv) {
     tiltmap::Service svc("sync", config);
     tiltmap::sync::Synchronizer sync(svc, options);
     sync.subscribe();
+    // Every key is read by now: --help prints them, an unknown one is refused before the lost
+    // sweep's state file is touched.
+    if (!svc.end_startup()) return 0;
     sync.report_lost_sweep();
     svc.heartbeat().set_detail("algorithm " + std::to_string(static_cast<int>(options.converter.algorithm)));
     return svc.run([&](int64_t now) { sync.on_tick(now); }, 20);

@@ -10,6 +10,29 @@ from pathlib import Path
 
 import numpy as np
 
+# ---------------------------------------------------------------------------- the one palette
+# The colours of the project's pictures (map.png, planes.png, blocks.ply through render.py) and of
+# the live viewer: tools/tiltmap/viewer_server.py sends palette() to every page, and
+# tools/viewer/app.js has no colours of its own for these.  RGB, 0..255.
+KIND_RGB = {"vertical": (205, 45, 35), "horizontal": (40, 85, 205)}    # blocks by kind
+NO_PLANE_RGB = (150, 150, 150)                                        # a block in no plane
+# Plane colours, in the order of the planes' ids: distinct hues, none too close to the kind colours.
+PLANE_RGB = ((46, 160, 67), (255, 140, 0), (148, 103, 189), (23, 190, 207), (188, 189, 34),
+             (227, 119, 194), (140, 86, 75), (31, 119, 180), (214, 39, 40), (255, 215, 0),
+             (0, 128, 128), (128, 0, 128), (100, 200, 100), (250, 128, 114), (70, 70, 200),
+             (160, 82, 45))
+# Nav grid classes 0 unknown, 1 free, 2 obstacle, 3 negative obstacle.  None of them is a block's
+# colour, so the grid reads over the blocks in the viewer; there unknown is drawn transparent.
+NAV_CLASS_RGB = ((150, 150, 150), (80, 200, 100), (40, 40, 40), (170, 60, 210))
+NAV_CLASS_NAMES = ("unknown", "free", "obstacle", "negative")
+
+
+def palette() -> dict:
+    """The palette as the viewer's page receives it (README of tools/viewer: `palette`)."""
+    return {"kind": {k: list(v) for k, v in KIND_RGB.items()}, "no_plane": list(NO_PLANE_RGB),
+            "planes": [list(c) for c in PLANE_RGB], "nav_classes": [list(c) for c in NAV_CLASS_RGB],
+            "nav_class_names": list(NAV_CLASS_NAMES)}
+
 
 def encode_png(image: np.ndarray) -> bytes:
     """image: (H, W) uint8 grey, (H, W, 3) RGB or (H, W, 4) RGBA."""

@@ -16,17 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .png import GLYPH_H, draw_text, text_width, write_png
+from .png import GLYPH_H, KIND_RGB, NO_PLANE_RGB, PLANE_RGB, draw_text, text_width, write_png
 
-RED = (205, 45, 35)          # vertical blocks (docs/design.md §8)
-BLUE = (40, 85, 205)         # horizontal blocks
-GREY = (150, 150, 150)       # blocks in no plane
+RED = KIND_RGB["vertical"]           # vertical blocks (docs/design.md §8); the palette is png.py's
+BLUE = KIND_RGB["horizontal"]        # horizontal blocks
+GREY = NO_PLANE_RGB                  # blocks in no plane
 BACKGROUND = (255, 255, 255)
-# Plane colours: distinct hues, none too close to the kind colours so the two pictures differ.
-PLANE_PALETTE = [(46, 160, 67), (255, 140, 0), (148, 103, 189), (23, 190, 207), (188, 189, 34),
-                 (227, 119, 194), (140, 86, 75), (31, 119, 180), (214, 39, 40), (255, 215, 0),
-                 (0, 128, 128), (128, 0, 128), (100, 200, 100), (250, 128, 114), (70, 70, 200),
-                 (160, 82, 45)]
+PLANE_PALETTE = list(PLANE_RGB)
 LABEL_NAMES = {0: "other", 1: "floor", 2: "ceiling", 3: "wall", 4: "table"}
 # Brightness of the three visible face orientations: top, the side facing ±x, the side facing ±y.
 SHADE = np.array([1.0, 0.86, 0.70], dtype=np.float32)

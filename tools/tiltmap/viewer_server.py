@@ -1,16 +1,20 @@
 """The live viewer's server: plain files of tools/viewer/ over HTTP and the LCM bus (or a replayed
 log) to every page over a WebSocket (tools/viewer/README.md has the message protocol).
 
-It listens on 127.0.0.1 only.  Messages are decoded here (snapshots inflated into typed columns,
-the nav grid's classes inflated) and sent as compact frames; a page that falls behind gets only
-the newest message of each kind (one slot per kind, and per service for heartbeats), never a
-growing queue.
+It listens on 127.0.0.1 unless told another address (`bind`), and opens the WebSocket only to a
+page of its own origin (http://HOST:PORT as served, and the localhost / 127.0.0.1 / [::1] names of
+it): a page of another site open in the same browser cannot read the map (a refusal is a 403, a
+log line and the `refused_origin` counter).  Every page gets the project's palette first
+(tiltmap.png.palette).  Messages are decoded here (snapshots inflated into typed columns, the nav
+grid's classes inflated) and sent as compact frames; a page that falls behind gets only the newest
+message of each kind (one slot per kind, and per service for heartbeats), never a growing queue.
 """
 from __future__ import annotations
 
 import json
 import mimetypes
 import select
+import socket
 import struct
 import sys
 import threading
@@ -23,6 +27,7 @@ import numpy as np
 
 from . import websocket as ws
 from .paths import REPO
+from .png import palette
 
 VIEWER_DIR = REPO / "tools" / "viewer"
 # URL path -> file under tools/viewer (nothing else is served)
@@ -249,12 +254,34 @@ class Client:
             self.cond.notify()
 
 
+LOCAL_NAMES = ("localhost", "127.0.0.1", "[::1]")
+WILDCARDS = ("0.0.0.0", "::", "")
+
+
+def allowed_origins(bind: str, port: int, extra=()) -> set[str]:
+    """The origins whose pages may open the WebSocket: http://NAME:PORT for the local names, the
+    bound address, and (bound to every address) this host's names; plus `extra` as given
+    (e.g. http://localhost:9000 behind an ssh tunnel to another local port)."""
+    names = set(LOCAL_NAMES)
+    if bind in WILDCARDS:
+        names |= {socket.gethostname().lower(), socket.getfqdn().lower()}
+    elif bind not in ("127.0.0.1", "localhost", "::1"):
+        names.add(f"[{bind}]" if ":" in bind else bind.lower())
+    return {f"http://{n}:{port}" for n in names} | {o.rstrip("/").lower() for o in extra}
+
+
+class _HTTPServer6(ThreadingHTTPServer):
+    address_family = socket.AF_INET6
+
+
 class ViewerServer:
-    """HTTP + WebSocket on 127.0.0.1:port, fed by the LCM bus (url) or by a log (log, speed)."""
+    """HTTP + WebSocket on bind:port (127.0.0.1 by default), fed by the LCM bus (url) or by a log
+    (log, speed).  `allow_origins`: origins allowed besides the server's own (allowed_origins)."""
 
     def __init__(self, port: int = 8080, lcm_url: str | None = None, log: str | Path | None = None,
                  speed: float = 1.0, channels: dict[str, str] | None = None, loop: bool = False,
-                 viewer_dir: Path = VIEWER_DIR, out=sys.stdout):
+                 viewer_dir: Path = VIEWER_DIR, out=sys.stdout, bind: str = "127.0.0.1",
+                 allow_origins=()):
         self.translator = Translator(channels)
         self.lcm_url = lcm_url
         self.log = Path(log) if log else None
@@ -270,9 +297,13 @@ class ViewerServer:
         self.stopping = threading.Event()
         self.bus_time_us = 0
         self.source_done = False
-        self.http = ThreadingHTTPServer(("127.0.0.1", port), self._handler_class())
+        self.bind = bind
+        server_class = _HTTPServer6 if ":" in bind else ThreadingHTTPServer
+        self.http = server_class((bind, port), self._handler_class())
         self.http.daemon_threads = True
         self.port = self.http.server_address[1]
+        self.origins = allowed_origins(bind, self.port, allow_origins)
+        self.palette_frame = json.dumps(dict(palette(), type="palette"), separators=(",", ":"))
         self.threads: list[threading.Thread] = []
 
     # -------------------------------------------------------------- bookkeeping
@@ -409,6 +440,16 @@ class ViewerServer:
                 self.wfile.write(body)
 
             def _websocket(self):
+                # Browsers send Origin with every WebSocket handshake (RFC 6455 §4.1): a page of
+                # another origin is refused.  A client without one is not a browser page (tests,
+                # tools), which Origin cannot restrict anyway.
+                origin = self.headers.get("Origin")
+                if origin is not None and origin.rstrip("/").lower() not in server.origins:
+                    server.count("refused_origin")
+                    server.log_once("origin:" + origin[:100], f"refused a WebSocket from origin {origin[:100]!r} "
+                                    f"(allowed: {', '.join(sorted(server.origins))}); counted as refused_origin")
+                    return self._send(403, b"forbidden: this origin may not open the viewer's WebSocket\n",
+                                      "text/plain")
                 try:
                     answer = ws.handshake_response(self.headers)
                 except ws.ProtocolError as e:
@@ -422,6 +463,7 @@ class ViewerServer:
                     server.clients.append(client)
                     current = dict(server.latest)
                 server.count("pages_connected")
+                client.offer("palette", server.palette_frame)    # first: the page draws with it
                 for key, frame in current.items():
                     client.offer(key, frame)
                 client.offer("status", server.status_frame())
@@ -481,7 +523,11 @@ class ViewerServer:
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}/"
+        if self.bind in WILDCARDS:
+            host = socket.gethostname()
+        else:
+            host = f"[{self.bind}]" if ":" in self.bind else self.bind
+        return f"http://{host}:{self.port}/"
 
 
 def with_receive_buffer(url: str, size: int = 4 << 20) -> str:

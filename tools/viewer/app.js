@@ -8,13 +8,18 @@ const params = new URLSearchParams(location.search);
 const H0 = parseFloat(params.get('h0') || '1.0');          // tilt axis height (m): not on the bus
 const STALE_S = 3.0;                                         // heartbeat age that greys a service
 const THIN = 0.01;                                           // slab thickness of a horizontal patch (m)
-const KIND_COLOURS = { vertical: 0xd02d23, horizontal: 0x2855cd };
-const PLANE_PALETTE = [0x2ea043, 0xff8c00, 0x9467bd, 0x17becf, 0xbcbd22, 0xe377c2, 0x8c564b, 0x1f77b4,
-                       0xd62728, 0xffd700, 0x008080, 0x800080, 0x64c864, 0xfa8072, 0x4646c8, 0xa0522d];
-const NO_PLANE = 0x969696;
-// nav grid classes: unknown (transparent), free, obstacle, negative obstacle
-const GRID_RGBA = [[0, 0, 0, 0], [80, 200, 100, 255], [40, 40, 40, 255], [170, 60, 210, 255]];
-const GRID_NAMES = ['unknown', 'free', 'obstacle', 'negative'];
+// The colours are not here: the server sends the project's one palette (tools/tiltmap/png.py,
+// the same as map.png, planes.png and nav_grid.png) as the first frame, a `palette` message.
+const hex = ([r, g, b]) => (r << 16) | (g << 8) | b;
+let KIND_COLOURS = null, PLANE_PALETTE = [], NO_PLANE = 0, GRID_RGBA = [], GRID_NAMES = [];
+function setPalette(m) {
+  KIND_COLOURS = { vertical: hex(m.kind.vertical), horizontal: hex(m.kind.horizontal) };
+  PLANE_PALETTE = m.planes.map(hex);
+  NO_PLANE = hex(m.no_plane);
+  // nav grid classes: unknown (transparent over the scene), free, obstacle, negative obstacle
+  GRID_RGBA = m.nav_classes.map((c, k) => [...c, k === 0 ? 0 : 255]);
+  GRID_NAMES = m.nav_class_names;
+}
 
 // ------------------------------------------------------------------ three.js scene
 const container = document.getElementById('view');
@@ -131,7 +136,7 @@ function planeColour(id) {
 
 function colourBlocks() {
   const s = state.snapshot;
-  if (!s || !blocks) return;
+  if (!s || !blocks || !KIND_COLOURS) return;
   const c = new THREE.Color();
   const byPlane = state.colourBy === 'plane';
   const pob = state.planeOfBlock;
@@ -225,7 +230,7 @@ function drawPlanes() {
 let gridMesh = null;
 function drawGrid() {
   const g = state.grid;
-  if (!g) return;
+  if (!g || !GRID_RGBA.length) return;
   const { width: w, height: h, resolution: res, x_min, y_min } = g.header;
   const rgba = new Uint8Array(w * h * 4);
   const cls = g.arrays.classes;
@@ -295,6 +300,7 @@ function updateMapInfo() {
 function updateLegend() {
   const sw = c => `<span class="sw" style="background:#${c.toString(16).padStart(6, '0')}"></span>`;
   let html = '';
+  if (!KIND_COLOURS) return;
   if (state.colourBy === 'kind') html += `${sw(KIND_COLOURS.vertical)}vertical${sw(KIND_COLOURS.horizontal)}horizontal`;
   else if (state.planes) {
     for (const p of state.planes.header.planes) html += `${sw(planeColour(p.id))}${p.id} ${p.label_name}`;
@@ -380,6 +386,10 @@ function onFrame(data) {
   if (typeof data === 'string') {
     const m = JSON.parse(data);
     switch (m.type) {
+      case 'palette':
+        setPalette(m);
+        colourBlocks(); drawGrid(); drawPlanes(); updateLegend(); requestRender();
+        break;
       case 'status':
         state.now = m.now;
         $('source').textContent = m.source === 'log' ? `replay of ${m.log} ×${m.speed}${m.replay_done ? ' (done)' : ''}` : 'live bus';

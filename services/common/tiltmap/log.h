@@ -8,6 +8,8 @@
 namespace tiltmap {
 
 void set_log_name(const std::string& name);
+// Quiet: nothing is printed (a service started only to print its --help).
+void set_log_quiet(bool quiet);
 void log_info(const std::string& message);
 void log_warn(const std::string& message);
 void log_error(const std::string& message);

@@ -4,6 +4,12 @@
 //   tiltmap::Service svc("mls_map", config);
 //   svc.lcm().subscribe("POINTS", &Handler::on_points, &handler);
 //   return svc.run([&](int64_t now) { ... periodic work ... });
+//
+// --help: the service starts as usual (so that every key it reads is declared, config.h) but on
+// an in-process bus (memq://, nothing on the network) and without logging; end_startup() — or
+// run() — then prints the usage with every key and its default instead of serving.  Otherwise
+// end_startup() refuses any key in the file or on the command line that the start-up did not
+// read.
 #pragma once
 #include <cstdint>
 #include <exception>
@@ -24,6 +30,14 @@ class Service {
  public:
   // Throws ConfigError / std::runtime_error when the bus cannot be opened.
   Service(const std::string& default_name, const Config& config);
+
+  // The end of start-up parsing, once every key the service reads has been read: with --help
+  // prints the usage on stdout and returns false (main() then returns 0 without serving);
+  // otherwise throws ConfigError for a key nothing read (Config::check_known) and returns true.
+  // run() calls it when main() has not; a main() with work between its parsing and run() that
+  // must not happen on a bad configuration (or under --help) calls it first.
+  bool end_startup();
+  bool help_mode() const { return config_.help_requested(); }
 
   lcm::LCM& lcm() { return *lcm_; }
   Heartbeat& heartbeat() { return *heartbeat_; }
@@ -72,6 +86,7 @@ class Service {
 
   std::string name_;
   Config config_;
+  bool startup_ended_ = false;
   std::unique_ptr<lcm::LCM> lcm_;
   std::unique_ptr<Heartbeat> heartbeat_;
   struct RawHandler {

@@ -21,12 +21,15 @@ def register(sub) -> None:
     p.add_argument("--noise-scale", type=float, default=1.0, help="sensor noise factor (0 = exact ranges)")
     p.add_argument("--seed", type=int, default=1, help="simulator seed")
     p.add_argument("--hardware", action="store_true",
-                   help="the real devices (/dev/ttyACM0, /dev/ttyUSB0) instead of the simulator")
+                   help="the real devices instead of the simulator: the ports of --config FILE (the file "
+                        "`tiltmap probe --write FILE` writes), else tools/services.hardware.toml's "
+                        "/dev/ttyACM0 and /dev/ttyUSB0")
     p.add_argument("--pan", type=float, default=0.0, help="pan of the sweep (deg)")
     p.add_argument("--tilt-init", type=float, default=-45.0, help="first tilt (deg)")
     p.add_argument("--tilt-end", type=float, default=15.0, help="last tilt (deg)")
     p.add_argument("--tilt-inc", type=float, default=0.5, help="tilt per laser revolution (deg)")
-    p.add_argument("--config", help="supervisor file (default tools/services.toml or services.hardware.toml)")
+    p.add_argument("--config", help="supervisor file (default tools/services.toml, or with --hardware "
+                                    "tools/services.hardware.toml)")
     p.add_argument("--set", action="append", default=[], metavar="SVC.FIELD=VALUE",
                    help="override a service field, e.g. planes.command=\"python3 my_planes.py\"")
     p.add_argument("--lcm-url", help="LCM URL (default: a private port on this host, ttl=0)")

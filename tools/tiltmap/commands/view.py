@@ -1,7 +1,10 @@
 """`tiltmap view`: the live 3D viewer, served on http://127.0.0.1:PORT/ (tools/viewer/README.md).
-It bridges the LCM bus — or a replayed log with --log — to the page over a WebSocket."""
+It bridges the LCM bus — or a replayed log with --log — to the page over a WebSocket, which only
+pages of the viewer's own origin may open.  On a robot's computer keep the default address and
+tunnel: `ssh -L 8080:localhost:8080 robot`, then http://localhost:8080/ on your own."""
 from __future__ import annotations
 
+import argparse
 import sys
 
 
@@ -37,9 +40,10 @@ def run(args) -> int:
         channels[kind] = name
     try:
         server = ViewerServer(port=args.port, lcm_url=args.lcm_url, log=args.log, speed=args.speed,
-                              channels=channels, loop=args.loop)
+                              channels=channels, loop=args.loop, bind=args.bind,
+                              allow_origins=args.allow_origin)
     except OSError as e:
-        print(f"tiltmap view: cannot listen on 127.0.0.1:{args.port}: {e}", file=sys.stderr)
+        print(f"tiltmap view: cannot listen on {args.bind}:{args.port}: {e}", file=sys.stderr)
         return 2
     except KeyError as e:
         print(f"tiltmap view: unknown channel kind {e}", file=sys.stderr)
@@ -59,8 +63,15 @@ def run(args) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("view", help="live 3D viewer in the browser (localhost)", description=__doc__)
-    p.add_argument("--port", type=int, default=8080, help="HTTP port on 127.0.0.1 (0: any free one)")
+    p = subparsers.add_parser("view", help="live 3D viewer in the browser (localhost)", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--port", type=int, default=8080, help="HTTP port (0: any free one)")
+    p.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="address to listen on (default 127.0.0.1, this computer only; 0.0.0.0: every "
+                        "interface, anyone on the network can then see the map)")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="another page origin that may open the WebSocket, e.g. http://localhost:9000 "
+                        "behind `ssh -L 9000:localhost:8080` (default: only the viewer's own)")
     p.add_argument("--log", help="replay this lcm log instead of listening to the bus")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (with --log)")
     p.add_argument("--loop", action="store_true", help="replay the log over and over")
