@@ -152,3 +152,17 @@ def test_channel_regex():
     assert channel_regex(["A.B", "C"]) == r"(A\.B|C)"
     with pytest.raises(Exception):
         channel_regex("(")
+
+
+def test_listener_counts_a_message_it_cannot_decode_and_lives_on(bus):
+    """A message of another type (or an older version of the type) on a channel a Listener follows
+    is counted in `undecodable` and the thread goes on: a run waiting for its outputs must not
+    stall on one foreign message."""
+    from tiltmap_lcm import heartbeat_t, nav_grid_t
+    listener = bus.listen({"NAV_GRID": nav_grid_t, "HEARTBEAT": heartbeat_t})
+    bus.lcm().publish("NAV_GRID", b"\x00" * 40)
+    hb = heartbeat_t()
+    hb.name = "after"
+    bus.lcm().publish("HEARTBEAT", hb.encode())
+    assert listener.wait_for("HEARTBEAT", lambda m: m.name == "after", timeout=5).name == "after"
+    assert listener.undecodable == {"NAV_GRID": 1} and listener.thread.is_alive()

@@ -11,6 +11,7 @@ import os
 import select
 import signal
 import socket
+import sys
 import subprocess
 import threading
 import time
@@ -54,6 +55,7 @@ class Listener:
         self.types = channels
         self.messages: dict[str, list] = {c: [] for c in channels}
         self.raw: dict[str, list[bytes]] = {c: [] for c in channels}
+        self.undecodable: dict[str, int] = {}
         self.cond = threading.Condition()
         self._stop = False
         for channel in channels:
@@ -62,7 +64,16 @@ class Listener:
         self.thread.start()
 
     def _on_message(self, channel: str, data: bytes) -> None:
-        msg = self.types[channel].decode(data)
+        try:
+            msg = self.types[channel].decode(data)
+        except Exception as e:  # a message of another type or version: counted, never the thread's end
+            with self.cond:
+                self.undecodable[channel] = self.undecodable.get(channel, 0) + 1
+                if self.undecodable[channel] == 1:
+                    print(f"tiltmap: {channel}: a message that does not decode as "
+                          f"{self.types[channel].__name__} ({type(e).__name__}: {e}); counting the rest",
+                          file=sys.stderr)
+            return
         with self.cond:
             self.messages[channel].append(msg)
             self.raw[channel].append(data)
