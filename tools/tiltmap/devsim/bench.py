@@ -1,9 +1,11 @@
 """Device benchmarks: `python -m tiltmap.devsim.bench [--seconds S]` prints `name: value unit`
 lines (run inside tools/netns-run; it re-executes itself there when needed).
 
-- the laser driver's scan-start error against SIM_TRUTH (50 ppm drift, 2 ms jitter), with the
-  naive baseline measured in the same run (arrival time minus the nominal frame latency)
-- the PTU_MOTION-predicted tilt against the true tilt during a sweep
+- the laser driver's scan-start error against SIM_TRUTH (devsim --ideal plus 50 ppm drift and
+  2 ms jitter), with the naive baseline measured in the same run (arrival time minus the nominal
+  frame latency)
+- the PTU_MOTION-predicted tilt against the true tilt during a sweep (devsim --ideal: the model
+  against the physics, the unit acting at its reply)
 - the emulator's cost per frame, and direct mode's throughput
 """
 from __future__ import annotations
@@ -25,7 +27,8 @@ def laser_timing(bus, work: Path, seconds: float) -> None:
     from tiltmap_lcm import laser_scan_t, sim_scan_truth_t
     from .testing import spawn_devsim, spawn_laser_driver
     L = bus.listen({"LASER_SCAN": laser_scan_t, "SIM_TRUTH": sim_scan_truth_t})
-    sim, laser, _ = spawn_devsim(bus, work, "--clock-drift-ppm", "50", "--jitter-ms", "2", ptu=False)
+    sim, laser, _ = spawn_devsim(bus, work, "--ideal", "--clock-drift-ppm", "50", "--jitter-ms", "2",
+                                 ptu=False)
     spawn_laser_driver(bus, laser)
     L.wait_for("LASER_SCAN", timeout=30)
     time.sleep(seconds)
@@ -47,7 +50,7 @@ def ptu_tilt(bus, work: Path) -> None:
                           tilt_formula)
     L = bus.listen({"PTU_MOTION": ptu_motion_t, "PTU_STATE": ptu_state_t, "SIM_TRUTH": sim_scan_truth_t})
     (work / "p").mkdir(exist_ok=True)
-    sim, laser, ptu = spawn_devsim(bus, work / "p")
+    sim, laser, ptu = spawn_devsim(bus, work / "p", "--ideal")
     spawn_laser_driver(bus, laser, name="laser2")
     spawn_ptu_driver(bus, ptu)
     L.wait_for("PTU_STATE", lambda m: m.connected, timeout=30)

@@ -4,7 +4,14 @@ devices, drivers or sync: for the map, planes and projection stages' accuracy te
 Stop-and-go: one revolution at each tilt, the unit at rest.  Continuous: the tilt is commanded
 from init to end at one tilt_inc per revolution and moves by devsim's own stepper physics
 (stepper.py, with the unit's base speed and acceleration); every reading is placed at its own
-instant."""
+instant.
+
+Of the world's imperfections (main.WORLDS) only the mirror's own timing applies here: each
+revolution lasts 0.1 s of the laser's clock (so 0.1 / (1 + drift) host s) plus its jitter
+(physics.Revolutions), and its readings are at T_k + s/1024 of that revolution's period.  The
+clock's offset, the serial jitter and the PTU's command latency do not: there is no stamp, no
+serial line and no driver estimating anything; the points are placed from the simulated state at
+each reading's true instant."""
 from __future__ import annotations
 
 import math
@@ -16,6 +23,7 @@ from tiltmap.scene import (FIRST_STEP, LAST_STEP, MAX_RANGE_M, MIN_RANGE_M, STEP
                            beam_origin_and_direction, sigma_of_range)
 from tiltmap_lcm import point_cloud_t
 
+from .physics import Revolutions
 from .stepper import DEFAULT_TICK_S, StepperAxis
 
 SCAN_HZ = 10.0
@@ -25,10 +33,13 @@ def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_in
                 pan_deg: float, noise_scale: float, rng: np.random.Generator,
                 continuous: bool = False, t_start: float = 0.0, base_speed_deg_s: float = 12.857,
                 accel_deg_s2: float = 102.86, upside_down: bool = False,
-                tick_s: float = DEFAULT_TICK_S):
+                tick_s: float = DEFAULT_TICK_S, clock_drift_ppm: float = 0.0,
+                period_jitter_ms: float = 0.0, period_rng: np.random.Generator | None = None,
+                period_lock_revs: float = math.inf):
     """Yields, per revolution: (scan start sim time, points, origins per point, variance, dt_s)."""
     steps = np.arange(FIRST_STEP, LAST_STEP + 1)
-    period = 1.0 / SCAN_HZ
+    period = 1.0 / SCAN_HZ / (1.0 + clock_drift_ppm * 1e-6)       # nominal, host seconds
+    revs = Revolutions(0.0, period * 1000.0, period_jitter_ms, period_rng, period_lock_revs)
     span = tilt_end_deg - tilt_init_deg
     n = int(round(abs(span) / tilt_inc_deg)) + 1
     axis = None
@@ -39,11 +50,12 @@ def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_in
                            keep_s=math.inf)
         axis.command(t_start, target=tilt_end_deg)
         duration = axis.rest_time() - t_start
-        n = int(math.floor(duration / period + 1e-9)) + 1
+        # every revolution that starts before the move ends
+        n = revs.first_at_or_after(duration * 1000.0 + 2e-9 * period * 1000.0)
     sign = 1.0 if span >= 0 else -1.0
-    dt = steps / (STEPS_PER_REV * SCAN_HZ)
     for k in range(n):
-        ts = t_start + k * period
+        ts = t_start + revs.start(k) / 1000.0
+        dt = steps * (revs.period(k) / 1000.0 / STEPS_PER_REV)
         if continuous:
             tilt = np.radians(axis.positions(ts + dt))
         else:
@@ -84,6 +96,7 @@ def cloud_message(points, origins, variance, dt_s, scan_seq: int, sweep_id: int,
 
 def emit_points(args, scene: Scene, clock, publish, counters, stop_event) -> int:
     rng = np.random.default_rng(args.seed)
+    period_rng = np.random.default_rng([args.seed, 7927])
     seq = 0
     time.sleep(max(args.start_delay, 0.0))
     for sweep in range(args.sweeps):
@@ -93,7 +106,9 @@ def emit_points(args, scene: Scene, clock, publish, counters, stop_event) -> int
                 rng, continuous=args.sweep_mode == "continuous", t_start=t0,
                 base_speed_deg_s=args.ptu_base_speed * args.ptu_resolution / 3600.0,
                 accel_deg_s2=args.ptu_accel * args.ptu_resolution / 3600.0,
-                upside_down=args.laser_upside_down, tick_s=args.ptu_tick_ms / 1000.0)):
+                upside_down=args.laser_upside_down, tick_s=args.ptu_tick_ms / 1000.0,
+                clock_drift_ppm=args.clock_drift_ppm, period_jitter_ms=args.laser_period_jitter_ms,
+                period_rng=period_rng, period_lock_revs=args.laser_period_lock_revs)):
             if stop_event.is_set():
                 return 0
             if args.rate_hz > 0:

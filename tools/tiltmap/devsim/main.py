@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import queue
 import sys
 import threading
 from pathlib import Path
@@ -41,6 +42,56 @@ def rate(text: str) -> float:
     return v
 
 
+# The worlds devsim can emulate: the device imperfections the drivers and sync must live with.
+# `realistic` is the default (tools/services.toml, `tiltmap run`, the accuracy tests); `ideal` is
+# the zero-drift, zero-jitter world the mechanism tests ask for with --ideal.  An option given on
+# the command line always wins over its world's value.  RANDOM_* values are drawn from --seed.
+RANDOM_DRIFT = "random drift"          # uniform in +-DRIFT_PPM_MAX
+RANDOM_OFFSET = "random offset"        # uniform in [0, 2^24) ms: a unit powered up long before
+DRIFT_PPM_MAX = 50.0
+WORLDS = {
+    "ideal": {
+        "clock_offset_ms": 0.0,
+        "clock_drift_ppm": 0.0,
+        "jitter_ms": 0.0,
+        "laser_period_jitter_ms": 0.0,
+        "laser_period_lock_revs": 0.0,
+        "ptu_command_latency_ms": 0.0,
+        "ptu_command_jitter_ms": 0.0,
+    },
+    "realistic": {
+        # the laser's crystal against the host's clock: +-50 ppm
+        "clock_offset_ms": RANDOM_OFFSET,
+        "clock_drift_ppm": RANDOM_DRIFT,
+        # host receive jitter: the delay from the emulator writing a reply or frame to the bytes
+        # reaching the pty reader (USB-CDC polling, scheduling), uniform in [0, 5] ms
+        "jitter_ms": 5.0,
+        # the motor's revolution-to-revolution variation: sigma 0.2 ms of each revolution's period
+        "laser_period_jitter_ms": 0.2,
+        "laser_period_lock_revs": 10.0,
+        # the PTU controller acts on a motion command 5 + uniform[0, 10] ms after its reply,
+        # i.e. 10 +- 5 ms
+        "ptu_command_latency_ms": 5.0,
+        "ptu_command_jitter_ms": 10.0,
+    },
+}
+
+
+def resolve_world(args: argparse.Namespace) -> dict:
+    """Fills every world option not given on the command line from the chosen world (drawing
+    the random ones from the seed); returns {option: value} as used."""
+    world = WORLDS[args.world]
+    rng = np.random.default_rng([int(args.seed), 0x5EED])
+    drawn = {RANDOM_DRIFT: float(rng.uniform(-DRIFT_PPM_MAX, DRIFT_PPM_MAX)),
+             RANDOM_OFFSET: float(rng.uniform(0.0, float(1 << 24)))}
+    used = {}
+    for key, value in world.items():
+        if getattr(args, key) is None:
+            setattr(args, key, drawn.get(value, value) if isinstance(value, str) else float(value))
+        used[key] = getattr(args, key)
+    return used
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="devsim",
@@ -53,14 +104,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=1.0,
                    help="range noise as a multiple of sigma = max(10 mm, 1%%); 0 = exact")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--clock-offset-ms", type=float, default=0.0,
-                   help="laser timestamp at simulation start (ms)")
-    p.add_argument("--clock-drift-ppm", type=float, default=0.0,
-                   help="laser clock rate error against the host (ppm, + = fast)")
-    p.add_argument("--jitter-ms", type=float, default=0.0,
-                   help="laser serial latency, uniform in [0, J] ms per reply and frame")
+    # the last of --realistic / --ideal given wins, so that a command line asking for one (such
+    # as tools/services.toml's) can be overridden by appending the other
+    w = p.add_argument_group("world")
+    w.add_argument("--realistic", dest="world", action="store_const", const="realistic",
+                   default="realistic",
+                   help="the realistic world (the default): the laser's clock drifts by a seeded "
+                        "random value in +-50 ppm from a random offset, 5 ms serial jitter, 0.2 ms "
+                        "revolution jitter (phase pulled back over 10 revolutions), PTU commands "
+                        "acting 5 + uniform[0, 10] ms after their reply")
+    w.add_argument("--ideal", dest="world", action="store_const", const="ideal",
+                   help="the ideal world: no clock offset or drift, no serial, revolution or PTU "
+                        "command jitter or latency (options given explicitly still apply)")
+    p.add_argument("--clock-offset-ms", type=float, default=None,
+                   help="laser timestamp at simulation start (ms); default from the world")
+    p.add_argument("--clock-drift-ppm", type=float, default=None,
+                   help="laser clock rate error against the host (ppm, + = fast); default from the world")
+    p.add_argument("--jitter-ms", type=float, default=None,
+                   help="laser serial latency, uniform in [0, J] ms per reply and frame; default "
+                        "from the world")
+    p.add_argument("--laser-period-jitter-ms", type=float, default=None,
+                   help="sigma of the laser's revolution-to-revolution period variation (ms); "
+                        "default from the world")
+    p.add_argument("--laser-period-lock-revs", type=float, default=None,
+                   help="time constant (revolutions) with which the motor's servo pulls its phase "
+                        "back: inf = free-running (the phase a random walk), 0 = phase-locked; "
+                        "default from the world")
     p.add_argument("--laser-motor-ppm", type=float, default=250.0,
                    help="the laser motor's period error against 60/rpm on its own clock (ppm)")
+    p.add_argument("--truth-beams", action=argparse.BooleanOptionalAction, default=True,
+                   help="SIM_TRUTH carries every beam's true ray, range and surface (~20 kB a "
+                        "scan); on by default")
     p.add_argument("--scip1", action="store_true", help="the laser powers up in SCIP 1.1")
     p.add_argument("--laser-upside-down", action="store_true")
     g = p.add_argument_group("faults")
@@ -85,11 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--ptu-upper-speed", type=int, default=PtuModel.upper_speed, help="steps/s")
     u.add_argument("--ptu-command-ms", type=float, default=0.0,
                    help="processing time of one PTU command (ms)")
-    u.add_argument("--ptu-command-latency-ms", type=float, default=0.0,
+    u.add_argument("--ptu-command-latency-ms", type=float, default=None,
                    help="from the reply to a motion command to the instant the controller acts "
-                        "on it (ms)")
-    u.add_argument("--ptu-command-jitter-ms", type=float, default=0.0,
-                   help="plus a uniform [0, J] ms per command")
+                        "on it (ms); default from the world")
+    u.add_argument("--ptu-command-jitter-ms", type=float, default=None,
+                   help="plus a uniform [0, J] ms per command; default from the world")
     u.add_argument("--ptu-tick-ms", type=float, default=PtuModel.tick_s * 1000.0,
                    help="update period of the stepper controller (ms), default %(default)s")
     u.add_argument("--ptu-reset-s", type=float, default=PtuModel.reset_s)
@@ -113,6 +187,35 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--pose-hz", type=float, default=20.0)
     add_config_arguments(p)
     return p
+
+
+def truth_message(utime: int, scan_index: int, t_start: float, stamp: int, fault: int, beams,
+                  clock: SimClock, scene: Scene, with_beams: bool = True) -> sim_scan_truth_t:
+    """SIM_TRUTH for one frame sent.  The per-beam part is the emulator's own measurement
+    (LaserPhysics.measure_beams): one entry per step of the request, entry k = step
+    first_step + k, with the origin, direction and range the reading was made from before noise
+    and the box the ray met.  With a cluster count c > 1 the entries stay per step: value i of the
+    frame covers entries i*c .. i*c + c - 1 and is the smallest valid reading among them."""
+    msg = sim_scan_truth_t()
+    msg.utime = utime
+    msg.scan_index = scan_index
+    msg.scan_start_utime = clock.host_utime(t_start)
+    msg.device_timestamp_raw = int(stamp)
+    msg.pan_first_rad, msg.tilt_first_rad = float(beams.pan[0]), float(beams.tilt[0])
+    msg.pan_last_rad, msg.tilt_last_rad = float(beams.pan[-1]), float(beams.tilt[-1])
+    msg.robot_x, msg.robot_y, msg.robot_theta = scene.robot
+    msg.fault = fault
+    msg.first_step = int(beams.steps[0])
+    if with_beams:
+        msg.nbeams = len(beams.steps)
+        msg.origin = beams.origin.astype(np.float32).tolist()
+        msg.direction = beams.direction.astype(np.float32).tolist()
+        msg.range_m = beams.range_m.astype(np.float32).tolist()
+        msg.surface_id = beams.surface.astype(np.int16).tolist()
+    else:
+        msg.nbeams = 0
+        msg.origin, msg.direction, msg.range_m, msg.surface_id = [], [], [], []
+    return msg
 
 
 def truth_main(argv: list[str]) -> int:
@@ -148,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["truth"]:
         return truth_main(argv[1:])
     args = build_parser().parse_args(argv)
+    world = resolve_world(args)
     try:
         scene = Scene.load(args.scene)
     except SceneError as e:
@@ -160,8 +264,9 @@ def main(argv: list[str] | None = None) -> int:
         print("devsim: --tilt-inc must be > 0", file=sys.stderr)
         return 2
     if not (0 < args.ptu_tick_ms <= 1.0 and args.ptu_command_latency_ms >= 0
-            and args.ptu_command_jitter_ms >= 0):
-        print("devsim: want 0 < --ptu-tick-ms <= 1 and non-negative latency and jitter",
+            and args.ptu_command_jitter_ms >= 0 and args.jitter_ms >= 0
+            and args.laser_period_jitter_ms >= 0):
+        print("devsim: want 0 < --ptu-tick-ms <= 1 and non-negative latencies and jitters",
               file=sys.stderr)
         return 2
 
@@ -169,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     config = config_from_args(args)
     service = Service("devsim", config)
     clock = SimClock()
-    service.detail = f"scene {scene.name}"
+    service.detail = f"scene {scene.name}, {args.world} world"
+    service.log.info(f"{args.world} world: " + ", ".join(f"{k} {v:g}" for k, v in world.items()))
 
     # ROBOT_POSE: the scene's robot, static, at pose_hz
     def publish_pose():
@@ -216,22 +322,34 @@ def main(argv: list[str] | None = None) -> int:
         physics = LaserPhysics(scene, ptu.pan_tilt_at, args.noise_scale, args.seed,
                                args.laser_upside_down)
         faults = UrgFaults(args.corrupt_rate, args.drop_rate, args.laser_stall, args.jitter_ms)
+        # SIM_TRUTH is built and published by a thread of its own, once the frame's bytes are out
+        # (its serial jitter past): encoding a scan's beams holds the interpreter for about half
+        # a millisecond, which must not delay the device loop writing the frame
+        truths: queue.Queue = queue.Queue(maxsize=256)
+        truth_delay_s = args.jitter_ms / 1000.0 + 0.002
 
-        def on_truth(scan_index, t_start, stamp, pan, tilt, fault):
-            msg = sim_scan_truth_t()
-            msg.utime = clock.host_utime(clock.now())
-            msg.scan_index = scan_index
-            msg.scan_start_utime = clock.host_utime(t_start)
-            msg.device_timestamp_raw = int(stamp)
-            msg.pan_first_rad, msg.tilt_first_rad = float(pan[0]), float(tilt[0])
-            msg.pan_last_rad, msg.tilt_last_rad = float(pan[-1]), float(tilt[-1])
-            msg.robot_x, msg.robot_y, msg.robot_theta = scene.robot
-            msg.fault = fault
-            service.publish(args.truth_channel, msg)
+        def on_truth(scan_index, t_start, stamp, pan, tilt, fault, beams, t_sent):
+            try:
+                truths.put_nowait((t_sent + truth_delay_s, scan_index, t_start, stamp, fault, beams))
+            except queue.Full:
+                service.counters.count("truth_dropped")
 
+        def publish_truths():
+            while not service.stop_event.is_set():
+                try:
+                    release, *item = truths.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                clock.sleep_until(release)
+                service.publish(args.truth_channel, truth_message(
+                    clock.host_utime(clock.now()), *item, clock, scene, args.truth_beams))
+
+        threading.Thread(target=publish_truths, daemon=True, name="truth").start()
         urg = UrgEmulator(laser_link, clock, DeviceClock(args.clock_offset_ms, args.clock_drift_ppm),
                           physics, faults, args.seed, args.scip1, on_truth, service.counters,
-                          args.laser_motor_ppm, state_version=lambda: ptu.version)
+                          args.laser_motor_ppm, state_version=lambda: ptu.version,
+                          period_jitter_ms=args.laser_period_jitter_ms,
+                          period_lock_revs=args.laser_period_lock_revs)
         devices.append((urg, PlugSchedule(args.laser_unplug), "laser"))
 
     def device_loop(dev, schedule, name):

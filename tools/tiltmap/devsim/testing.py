@@ -25,12 +25,15 @@ PYTHON = sys.executable
 
 
 class LocalDevices:
-    """Both emulators in background threads on ptys under `workdir` (no LCM)."""
+    """Both emulators in background threads on ptys under `workdir` (no LCM), in the ideal world
+    unless told otherwise.  `truth` collects on_truth's keyword arguments for every frame sent
+    (`beams` is the frame's physics.Measurement)."""
 
     def __init__(self, workdir: Path, scene: Path = OFFICE, noise_scale: float = 0.0,
                  faults: UrgFaults | None = None, model: PtuModel | None = None,
                  scip1: bool = False, offset_ms: float = 0.0, drift_ppm: float = 0.0,
-                 fail_commands=None):
+                 fail_commands=None, period_jitter_ms: float = 0.0,
+                 period_lock_revs: float = float("inf")):
         self.scene = Scene.load(scene)
         self.clock = SimClock()
         self.counters: dict = {}
@@ -41,7 +44,9 @@ class LocalDevices:
         physics = LaserPhysics(self.scene, self.ptu.pan_tilt_at, noise_scale, 0)
         self.urg = UrgEmulator(self.laser_link, self.clock, DeviceClock(offset_ms, drift_ppm),
                                physics, faults, 0, scip1, lambda **kw: self.truth.append(kw),
-                               self.counters, state_version=lambda: self.ptu.version)
+                               self.counters, state_version=lambda: self.ptu.version,
+                               period_jitter_ms=period_jitter_ms,
+                               period_lock_revs=period_lock_revs)
         self.stop = threading.Event()
         self.threads = []
 

@@ -1,10 +1,11 @@
 """The URG-04LX emulator: SCIP 2.0 (and the SCIP 1.1 start-up) on a pseudo-terminal, with the
-sensor's timing (a revolution every 60/rpm s on the device's own clock, reading s at
-T + s/(1024 f)), its 24-bit millisecond stamp (offset, drift, wrap) and its status codes
-(Hokuyo's C-42-03320B, and what MRPT's CHokuyoURG expects of it).  Uses the one SCIP codec of the laser driver."""
+sensor's timing (a revolution every 60/rpm s on the device's own clock, optionally with a
+revolution-to-revolution jitter, reading s at T + s/(1024 f) of its revolution), its 24-bit
+millisecond stamp (offset, drift, wrap) and its status codes (Hokuyo's C-42-03320B, and what
+MRPT's CHokuyoURG expects of it).  Uses the one SCIP codec of the laser driver.  Every frame sent
+is reported to `on_truth` with what was simulated for it, down to each beam's true ray."""
 from __future__ import annotations
 
-import math
 import select
 import threading
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ from tiltmap.laser_driver.scip import CommandError, info_line, reply
 
 from .clock import DeviceClock, SimClock
 from .link import PtyLink
-from .physics import LaserPhysics, cluster_values
+from .physics import LaserPhysics, Measurement, Revolutions, cluster_values
 
 VV_LINES = [("VEND", "Hokuyo Automatic Co.,Ltd."),
             ("PROD", "SOKUIKI Sensor URG-04LX"),
@@ -53,10 +54,16 @@ class UrgEmulator:
     def __init__(self, link: PtyLink, clock: SimClock, device_clock: DeviceClock,
                  physics: LaserPhysics, faults: UrgFaults | None = None, seed: int = 0,
                  scip1_startup: bool = False, on_truth=None, counters=None,
-                 motor_error_ppm: float = 250.0, state_version=None, prepare_s: float = 0.07):
+                 motor_error_ppm: float = 250.0, state_version=None, prepare_s: float = 0.07,
+                 period_jitter_ms: float = 0.0, period_lock_revs: float = float("inf")):
         self.link, self.clock, self.devclock, self.physics = link, clock, device_clock, physics
         self.faults = faults or UrgFaults()
         self.rng = np.random.default_rng(seed + 7919)
+        # each revolution's period error (sigma, device ms): its own stream, so that switching it
+        # on does not change the faults' and the serial jitter's draws
+        self.period_jitter_ms = float(period_jitter_ms)
+        self.period_lock_revs = float(period_lock_revs)
+        self.motor_rng = np.random.default_rng([seed, 7927])
         self.on_truth = on_truth or (lambda **kw: None)
         self.counters = counters if counters is not None else {}
         self.scip1_startup = scip1_startup
@@ -89,22 +96,28 @@ class UrgEmulator:
         return DEFAULT_RPM - 6.0 * self.speed_level
 
     def set_speed(self, level: int, t: float) -> None:
-        """Revolutions are periodic on the device's clock; a new motor speed re-phases them."""
+        """Revolutions are timed on the device's clock (periodic up to their jitter); a new motor
+        speed re-phases them."""
         self.speed_level = level
         self.period_dev_ms = 60000.0 / self.rpm * self.motor_factor
-        self.phase_dev_ms = self.devclock.ms(t)
-        self.phase_k0 = 0
+        self.revs = Revolutions(self.devclock.ms(t), self.period_dev_ms, self.period_jitter_ms,
+                                self.motor_rng, self.period_lock_revs)
 
     def revolution_start(self, k: int) -> float:
         """Simulation time at which revolution k (step 0) starts."""
-        return self.devclock.sim_of(self.phase_dev_ms + k * self.period_dev_ms)
+        return self.devclock.sim_of(self.revs.start(k))
+
+    def revolution_period_s(self, k: int) -> float:
+        """Duration of revolution k in simulation seconds."""
+        return self.revs.period(k) / 1000.0 / self.devclock.rate
 
     def revolution_at(self, t: float) -> int:
         """Index of the first revolution starting at or after t."""
-        return int(math.ceil((self.devclock.ms(t) - self.phase_dev_ms) / self.period_dev_ms - 1e-9))
+        return self.revs.first_at_or_after(self.devclock.ms(t))
 
     @property
     def period_s(self) -> float:
+        """The nominal revolution period (simulation s), without the jitter."""
         return self.period_dev_ms / 1000.0 / self.devclock.rate
 
     # ------------------------------------------------------------------ I/O loop
@@ -136,7 +149,7 @@ class UrgEmulator:
 
     def frame_due(self, k: int) -> float:
         """A frame leaves once its last reading is taken."""
-        return self.revolution_start(k) + (LAST_VALID_STEP + 1) / 1024.0 * self.period_s
+        return self.revolution_start(k) + (LAST_VALID_STEP + 1) / 1024.0 * self.revolution_period_s(k)
 
     def step(self, timeout: float) -> None:
         """One pass of the loop: read what arrived, answer it, send due frames and bytes."""
@@ -320,18 +333,19 @@ class UrgEmulator:
     def is_prepared(self, k: int, req: scip.ScanRequest) -> bool:
         return self.cache is not None and self.cache[0] == self.cache_key(k, req)
 
-    def measure(self, k: int, req: scip.ScanRequest):
-        """(values, pan, tilt) of revolution k, cached while the pan-tilt's plan is unchanged."""
+    def measure(self, k: int, req: scip.ScanRequest) -> tuple[np.ndarray, Measurement]:
+        """(values sent, the step-by-step measurement) of revolution k, cached while the
+        pan-tilt's plan is unchanged."""
         key, version = self.cache_key(k, req), self.state_version()
         if self.cache is not None and self.cache[0] == key and self.cache[1] == version:
             return self.cache[2]
         t_start = self.revolution_start(k)
         steps = np.arange(req.start, req.end + 1)
-        values, pan, tilt, _ = self.physics.measure(t_start, self.period_s, steps)
-        values = cluster_values(values, req.cluster)
+        m = self.physics.measure_beams(t_start, self.revolution_period_s(k), steps)
+        values = cluster_values(m.values, req.cluster)
         if req.nchars == 2:
             values = np.where(values > 4095, 0, values)
-        self.cache = (key, version, (values, pan, tilt))
+        self.cache = (key, version, (values, m))
         return self.cache[2]
 
     def stream_frames(self, now: float) -> None:
@@ -364,7 +378,7 @@ class UrgEmulator:
 
     def frame(self, k: int, req: scip.ScanRequest, echo: bytes, status: bytes, t: float) -> bytes:
         t_start = self.revolution_start(k)
-        values, pan, tilt = self.measure(k, req)
+        values, m = self.measure(k, req)
         stamp = self.devclock.stamp(t_start)
         data = scip.scan_frame(echo, status, stamp, values, req.nchars)
         fault = 0
@@ -378,7 +392,8 @@ class UrgEmulator:
             fault = 2
             self.count("laser_frames_dropped_bytes")
         self.count("laser_frames")
-        self.on_truth(scan_index=k, t_start=t_start, stamp=stamp, pan=pan, tilt=tilt, fault=fault)
+        self.on_truth(scan_index=k, t_start=t_start, stamp=stamp, pan=m.pan, tilt=m.tilt, fault=fault,
+                      beams=m, t_sent=t)
         return data
 
     def corrupt(self, data: bytes) -> bytes:
