@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +132,15 @@ def write_nav_files(grid: NavGrid, out_dir: str | Path) -> dict[str, Path]:
     paths = {k: out / k for k in ("nav_grid.gridmap", "nav_grid.pgm", "nav_grid.yaml", "nav_classes.pgm",
                                   "nav_grid.png")}
     # MRPT's own serialization, as MRPT's CFileInputStream / CFileGZInputStream + archive read it.
-    paths["nav_grid.gridmap"].write_bytes(grid.mrpt_gridmap)
+    # A projection stage may leave it out (tools/examples/projection_floor.py does): then there is
+    # no .gridmap, and the reader who needs one is told so, not handed an empty file.
+    if grid.mrpt_gridmap:
+        paths["nav_grid.gridmap"].write_bytes(grid.mrpt_gridmap)
+    else:
+        paths.pop("nav_grid.gridmap").unlink(missing_ok=True)
+        print(f"tiltmap: the NAV_GRID carries no MRPT grid (the projection stage left it out): no "
+              f"nav_grid.gridmap in {out}; MRPT's planners need the grid from tiltmap-projection2d",
+              file=sys.stderr)
     flipped = grid.classes[::-1]  # image rows go down, y goes up: the map-server layout
     write_pgm(paths["nav_grid.pgm"], PGM_VALUES[np.clip(flipped, 0, 3)])
     write_pgm(paths["nav_classes.pgm"], flipped.astype(np.uint8))
