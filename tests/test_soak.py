@@ -39,9 +39,7 @@ def soak(bus, tmp_path, minutes: float, tag: str):
     from tiltmap.scene import Scene
     scene = Scene.load(SCENE)
     s = H.ServiceSet(bus.url, tmp_path / "soak", scene=SCENE, noise_scale=1.0,
-                     overrides=['mls_map.args=["--set","checkpoint_period_s=10"]',
-                                # the soak judges memory and the map, not each beam: no per-beam truth
-                                'devsim.args=["--no-truth-beams"]'])
+                     overrides=['mls_map.args=["--set","checkpoint_period_s=10"]'])
     rss: dict[str, list[tuple[float, int]]] = {}
     map_bytes: list[tuple[float, int]] = []
     sweeps = failed = 0

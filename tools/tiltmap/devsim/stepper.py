@@ -61,12 +61,15 @@ class StepperAxis:
 
     def __init__(self, t0: float = 0.0, position: float = 0.0, speed: float = 1.0,
                  base: float = 0.0, accel: float = 1.0, tick_s: float = DEFAULT_TICK_S,
-                 keep_s: float = 120.0):
+                 keep_s: float = 10.0):
         if not tick_s > 0:
             raise ValueError(f"tick_s must be > 0, got {tick_s}")
         self._lock = threading.RLock()
         self.tick = float(tick_s)
-        self.keep_s = float(keep_s)            # trajectory kept this long behind the frontier
+        # Trajectory kept this long behind the frontier: the laser asks for the tilt at instants of
+        # the frame it is sending (well under a second back).  At 0.5 ms pieces a moving axis adds
+        # ~2000 a second: 120 s of them held ~30 MB, which the soak saw as devsim's memory growing.
+        self.keep_s = float(keep_s)
         self.target = float(position)
         self.v, self.vb, self.a = float(speed), float(base), float(accel)
         self._check(self.v, self.vb, self.a)
