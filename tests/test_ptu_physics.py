@@ -279,7 +279,8 @@ class Rig:
     def __init__(self, monkeypatch, model: PtuModel | None = None):
         self.clock = SimTime()
         monkeypatch.setattr(driver_mod, "time", self.clock)
-        self.emu = PtuEmulator(NoLink(), self.clock, model or PtuModel())
+        # the whole trajectory kept: the comparison asks for the tilt over every move afterwards
+        self.emu = PtuEmulator(NoLink(), self.clock, model or PtuModel(history_s=math.inf))
         self.motions: list[dict] = []
         self.drv = PtuDriver(PtuParams(port="sim"), Counters(), Log(), threading.Event(),
                              self.motions.append, lambda s: None, lambda *a: None)
@@ -414,7 +415,7 @@ def test_halt_mid_move(monkeypatch):
 
 # ------------------------------------------------------------------ latency (off by default)
 def test_command_latency_and_jitter_delay_the_controller_not_the_reply(monkeypatch):
-    rig = Rig(monkeypatch, PtuModel(command_latency_s=0.05, command_jitter_s=0.01))
+    rig = Rig(monkeypatch, PtuModel(command_latency_s=0.05, command_jitter_s=0.01, history_s=math.inf))
     rig.at(0, ABS, -2000, 2000)
     m = rig.motions[-1]
     axis = rig.emu.axes["T"]

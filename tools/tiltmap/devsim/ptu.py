@@ -42,6 +42,9 @@ class PtuModel:
     command_latency_s: float = 0.0
     command_jitter_s: float = 0.0
     tick_s: float = DEFAULT_TICK_S  # the stepper controller's update period
+    # how far back an axis' position can still be asked for (s): the laser asks within its frame;
+    # a test that judges a whole move afterwards asks for more (math.inf: all of it)
+    history_s: float = 10.0
 
 
 @dataclass
@@ -100,7 +103,8 @@ class PtuEmulator:
         self.velocity_mode = False
         self.axes = {}
         for name, lim in (("P", m.pan_limits_deg), ("T", m.tilt_limits_deg)):
-            stepper = StepperAxis(t, 0.0, m.desired_speed, m.base_speed, m.accel, m.tick_s)
+            stepper = StepperAxis(t, 0.0, m.desired_speed, m.base_speed, m.accel, m.tick_s,
+                                  keep_s=m.history_s)
             self.axes[name] = Axis(name, self.steps_of_deg(lim[0]), self.steps_of_deg(lim[1]),
                                    m.desired_speed, m.base_speed, m.accel, m.upper_speed,
                                    m.lower_speed, stepper, last_command_t=t)
