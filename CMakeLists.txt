@@ -17,6 +17,10 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# The same numbers on every x86-64 machine: the converter's kernel has AVX2 and AVX-512 clones chosen
+# at run time (target_clones), and with contraction a clone fuses a*b+c into one FMA, rounding once
+# where the scalar path rounds twice: the replay digests then depended on the CPU that ran them.
+add_compile_options(-ffp-contract=off)
 # lcm-gen's C++ decoders reinterpret the bytes of doubles through integer pointers; at -O2 GCC's
 # strict aliasing can silently break them (a decoded pose2d_t read back as zeros).
 add_compile_options(-fno-strict-aliasing)
