@@ -25,7 +25,7 @@ LOG = paths.REPO / "tests" / "data" / "viewer_office.lcmlog"
 
 def handshake(host: str, port: int, origin: str | None, host_header: str | None = None):
     """A WebSocket opening request with the given Origin (None: no Origin header, as a
-    non-browser client); returns (status code, the socket, bytes after the headers)."""
+    non-browser client); returns (status code, the socket just after the answer's headers)."""
     sock = socket.create_connection((host, port), timeout=10)
     key = base64.b64encode(os.urandom(16)).decode()
     lines = [f"GET /ws HTTP/1.1", f"Host: {host_header or f'{host}:{port}'}", "Upgrade: websocket",
@@ -34,13 +34,13 @@ def handshake(host: str, port: int, origin: str | None, host_header: str | None 
         lines.append(f"Origin: {origin}")
     sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
     head = b""
-    while b"\r\n\r\n" not in head:
-        chunk = sock.recv(4096)
+    while not head.endswith(b"\r\n\r\n"):    # byte by byte: the first frame may follow at once
+        chunk = sock.recv(1)
         if not chunk:
             break
         head += chunk
     status = int(head.split(b" ", 2)[1])
-    return status, sock, head.split(b"\r\n\r\n", 1)[1] if b"\r\n\r\n" in head else b""
+    return status, sock
 
 
 @pytest.fixture
@@ -57,7 +57,7 @@ def server(bus):
                                     "http://127.0.0.1:1", "http://localhost:{port}.evil.example", "null"])
 def test_a_forged_origin_cannot_open_the_websocket(server, origin):
     origin = origin.format(port=server.port)
-    status, sock, _ = handshake("127.0.0.1", server.port, origin, host_header=f"evil.example:{server.port}")
+    status, sock = handshake("127.0.0.1", server.port, origin, host_header=f"evil.example:{server.port}")
     sock.close()
     assert status == 403
     assert server.counters.get("refused_origin") == 1 and server.counters.get("pages_connected") is None
@@ -67,8 +67,8 @@ def test_a_forged_origin_cannot_open_the_websocket(server, origin):
 @pytest.mark.parametrize("origin", ["http://127.0.0.1:{port}", "http://localhost:{port}", "http://LOCALHOST:{port}/",
                                     "http://[::1]:{port}", None])
 def test_the_viewers_own_origin_opens_it_and_gets_the_palette_first(server, origin):
-    status, sock, rest = handshake("127.0.0.1", server.port, origin and origin.format(port=server.port))
-    assert status == 101 and not rest
+    status, sock = handshake("127.0.0.1", server.port, origin and origin.format(port=server.port))
+    assert status == 101
     conn = ws.Connection(sock, is_server=False)
     op, data = conn.recv_message()
     first = json.loads(data)
@@ -104,7 +104,7 @@ def test_bind_and_allow_origin_on_the_command_line(bus):
         port = int(m.group(1))
         for origin, want in ((f"http://127.0.0.2:{port}", 101), ("http://localhost:9000", 101),
                              (f"http://localhost:{port}", 101), ("http://evil.example", 403)):
-            status, sock, _ = handshake("127.0.0.2", port, origin)
+            status, sock = handshake("127.0.0.2", port, origin)
             sock.close()
             assert status == want, origin
         with pytest.raises(OSError):

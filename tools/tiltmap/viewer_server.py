@@ -359,13 +359,19 @@ class ViewerServer:
                 sub.set_queue_capacity(64)
             except AttributeError:
                 pass
-        fd = lc.fileno()
-        while not self.stopping.is_set():
-            r, _, _ = select.select([fd], [], [], 0.1)
-            if r:
-                lc.handle()
-            else:
-                self.bus_time_us = max(self.bus_time_us, int(time.time() * 1e6))
+        try:
+            fd = lc.fileno()
+            while not self.stopping.is_set():
+                r, _, _ = select.select([fd], [], [], 0.1)
+                if r:
+                    lc.handle()
+                else:
+                    self.bus_time_us = max(self.bus_time_us, int(time.time() * 1e6))
+        finally:
+            # The LCM object ends here, in the thread that owns it: dropped later by whoever holds
+            # this frame (a traceback kept by a test runner), its destructor joins LCM's receive
+            # thread while holding the GIL, and has been seen to hang the whole process.
+            del lc
 
     def _log_loop(self) -> None:
         from .lcmlog import events
@@ -520,6 +526,9 @@ class ViewerServer:
             except OSError:
                 pass
         self.http.server_close()
+        for t in self.threads:
+            if t is not threading.current_thread():
+                t.join(timeout=5)
 
     @property
     def url(self) -> str:
