@@ -66,6 +66,7 @@ def _timing_run(bus, tmp_path, seconds, world=IDEAL_DRIFT_JITTER):
     assert p99 <= 1.0
 
 
+@pytest.mark.timing
 def test_timing_truth_20s(bus, tmp_path):
     """devsim --ideal plus 50 ppm drift and 2 ms serial jitter: the estimator's mechanism."""
     _timing_run(bus, tmp_path, 20)
@@ -79,11 +80,13 @@ def test_timing_truth_20s(bus, tmp_path):
     "is neither in the fit nor resolved by the 1 ms stamp; with seed 3 measured p99 2.1 ms over "
     "60 s (seed 0: 1.08-3.4 ms, its revolutions' own deviation p99 being 1.0 ms, too close to the "
     "requirement for a strict xfail); 0.65 ms with the revolution jitter off"))
+@pytest.mark.timing
 def test_timing_truth_60s_realistic(bus, tmp_path):
     _timing_run(bus, tmp_path, 60, world=("--realistic", "--seed", "3"))
 
 
 @pytest.mark.slow
+@pytest.mark.timing
 def test_timing_truth_60s(bus, tmp_path):
     """devsim --ideal plus 50 ppm drift and 2 ms serial jitter, as the 20 s run."""
     _timing_run(bus, tmp_path, 60)

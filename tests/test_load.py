@@ -17,6 +17,9 @@ import metrics  # noqa: E402
 
 from tiltmap import loadgen, paths  # noqa: E402
 
+# throughput and latency figures: judged on a machine doing nothing else (tests/run's second pass)
+pytestmark = pytest.mark.timing
+
 SECONDS = 2.5
 RATES = (1, 2, 5, 10, 20, 40, 80)     # x the device rate; 80 x = 545 600 points/s
 

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import golden
+import pytest
 from tiltmap import paths
 from tiltmap.figures import parse as parse_figures
 from tiltmap.snapshot import decode_snapshot
@@ -47,6 +48,7 @@ def test_replay_through_logplayer_twice_is_identical(bus, tmp_path):
     assert body.nblocks > 300
 
 
+@pytest.mark.timing
 def test_offline_replay_prints_the_figures(tmp_path):
     out = tmp_path / "map.mlsck"
     r = subprocess.run([str(BINARY), "--config", str(paths.REPO / "services/mls_map/mls_map.toml"),

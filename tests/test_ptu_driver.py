@@ -25,6 +25,7 @@ def start(bus, tmp_path, *devsim_args, laser=False, sets=()):
     return L, sim, drv, laser_link
 
 
+@pytest.mark.timing
 def test_initialises_and_publishes_state_at_10_hz(bus, tmp_path):
     L, sim, drv, _ = start(bus, tmp_path)
     time.sleep(2.0)
@@ -118,6 +119,7 @@ def _motions_against_the_true_tilt(bus, tmp_path, *world):
     assert len(errors) > 100 and errors.max() < 0.01
 
 
+@pytest.mark.timing
 def test_motions_describe_the_true_tilt_to_0_01_deg(bus, tmp_path):
     """The driver's model of a move against the unit's physics, a mechanism: devsim --ideal, so
     the unit acts on a command at its reply, within the driver's t0 window."""
@@ -128,6 +130,7 @@ def test_motions_describe_the_true_tilt_to_0_01_deg(bus, tmp_path):
     "devsim's realistic world: the unit acts on a motion command 5 + uniform[0, 10] ms after its "
     "reply, after the driver's t0 window; nothing in the driver or in PTU_MOTION models that "
     "latency, so the tilt is off by v * latency: measured max 0.81 deg (at 60 deg/s), p50 0.07 deg"))
+@pytest.mark.timing
 def test_motions_describe_the_true_tilt_to_0_01_deg_realistic(bus, tmp_path):
     _motions_against_the_true_tilt(bus, tmp_path, "--realistic")
 

@@ -249,8 +249,11 @@ def test_latest_only_skips_what_a_slow_handler_cannot_take_and_channels_remap(bu
         time.sleep(0.6)
         got = [m.snapshot_seq for m in out.messages["PLANES_B"]]
         assert got[0] == 1 and got[-1] == 6 and len(got) < 6, got  # the first, the newest; some skipped
+        # a heartbeat that counts the skipped snapshots and more than 5 ticks (ticks run between
+        # the messages at the stage's own pace, slower on a loaded machine: waited for, not timed)
         hb = out.wait_for("HEARTBEAT", lambda m: m.name == "planes" and
-                          dict(zip(m.counter_names, m.counter_values)).get("mls_snapshot_skipped", 0) >= 1, timeout=5)
+                          dict(zip(m.counter_names, m.counter_values)).get("mls_snapshot_skipped", 0) >= 1 and
+                          dict(zip(m.counter_names, m.counter_values)).get("ticks", 0) > 5, timeout=10)
         c = dict(zip(hb.counter_names, hb.counter_values))
         assert c["mls_snapshot_skipped"] + len(got) == 6
         assert c["ticks"] > 5  # every_tick ran between the messages

@@ -137,6 +137,7 @@ def test_robot_driving_during_the_scan(bus):
     assert np.abs(cloud_xyz(msg) - want).max() < 1e-4
 
 
+@pytest.mark.timing
 def test_latency_p99_under_2ms(bus):
     p, lis = start(bus)
     t = now_us()
