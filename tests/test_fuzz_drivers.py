@@ -1,4 +1,4 @@
-"""The drivers' read loops fed garbage over a real pty (issue 9).  A fake device on the master side
+"""The drivers' read loops fed garbage over a real pty.  A fake device on the master side
 of a pseudo-terminal answers the driver's start-up as the real one does, then mixes valid data with
 hostile bytes (random blobs, one corrupted character, truncated frames, 20 kB without a terminator,
 wrong lengths, error statuses).  The driver thread must stay alive, count what it refused, and every

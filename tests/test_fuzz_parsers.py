@@ -1,4 +1,4 @@
-"""Hostile input for the device protocol parsers (issue 9): hypothesis drives the SCIP 2.0 codec
+"""Hostile input for the device protocol parsers: hypothesis drives the SCIP 2.0 codec
 (services/laser_driver/scip.py) and the PTU-46 protocol (services/ptu_driver/protocol.py) with
 arbitrary and mutated bytes.  Every parser either returns or raises its own documented error
 (ScipError / CommandError / PtuProtocolError); a corrupted frame is never decoded into different

@@ -1,4 +1,4 @@
-"""Hostile publishers against every C++ service (issue 9): the service binary built with ASan +
+"""Hostile publishers against every C++ service: the service binary built with ASan +
 UBSan (build/sanitize, see tests/reliability/CMakeLists.txt) runs alone on a private bus; for
 every channel it subscribes, with that channel's LCM type, it gets in three phases (each on a
 fresh process, so that one death does not hide the others):

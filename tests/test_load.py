@@ -1,4 +1,4 @@
-"""Load (issue 9): tools/tiltmap/loadgen.py publishes POINTS at 1, 2, 5, 10 x the device rate
+"""Load: tools/tiltmap/loadgen.py publishes POINTS at 1, 2, 5, 10 x the device rate
 (682 points x 10 Hz) and beyond (20, 40 x) into the map server, and LASER_SCAN at 10 x into sync.
 Per stage: throughput, p50/p99 latency from publication to the snapshot / POINTS that reflect it,
 dropped messages (at the receiver, by sequence numbers; the server's overload counters), memory

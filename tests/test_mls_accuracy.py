@@ -1,4 +1,4 @@
-"""Accuracy of the MLS map against the scenes' ground truth (issue 5), with exact sweeps made from
+"""Accuracy of the MLS map against the scenes' ground truth, with exact sweeps made from
 the scene geometry (the simulator's beam model) and built by the server's own code
 (`tiltmap-mls-map --replay`): horizontal surfaces at their height, no blocks off the surfaces, both
 levels under the table and the shelf, what was seen below the floor at its height, ray

@@ -1,6 +1,6 @@
 """The map from the simulator's direct mode (`tools/devsim --emit-points`: POINTS of a continuous
 sweep of office.json, exact ranges, no devices) through the server on the bus: the accuracy
-criteria of issue 5 on what the server publishes."""
+criteria of the map's accuracy tests on what the server publishes."""
 from __future__ import annotations
 
 import os

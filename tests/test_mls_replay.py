@@ -1,4 +1,4 @@
-"""Deterministic replay (issue 5): a small committed log (tests/data/mls_replay_small.lcmlog, 16
+"""Deterministic replay: a small committed log (tests/data/mls_replay_small.lcmlog, 16
 scans of the office sweep and the sweep's DONE) played twice with lcm-logplayer through fresh
 servers gives byte-identical snapshots; the offline --replay prints the benchmark's figures."""
 from __future__ import annotations

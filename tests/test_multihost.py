@@ -1,4 +1,4 @@
-"""Several hosts (issue 9): the service set split over three network namespaces joined by a bridge
+"""Several hosts: the service set split over three network namespaces joined by a bridge
 (tools/hosts/netns-up): devsim + drivers on h1, sync + mls_map on h2, planes + projection2d + nav on
 h3, each started by its own supervisor with its own file (tools/services.host-K.toml), LCM
 multicast with ttl=1 between them.  An observer on h3 sweeps; the map must be the one-host map.

@@ -1,4 +1,4 @@
-"""Plane accuracy against the scenes' ground truth (issue 6): every true face with >= 50 blocks is
+"""Plane accuracy against the scenes' ground truth: every true face with >= 50 blocks is
 found with normal error <= 2 deg and offset <= 2 cm, no plane matches no true face, and the floor,
 walls, ceiling and table tops get their labels.  Block sets: the scenes' faces sampled as an MLS
 map holds them, and the blocks of simulated sweeps (scene.synthetic_sweep binned like the map)."""

@@ -1,4 +1,4 @@
-"""Planes of real mls_map maps (issue 6 accuracy): the scenes' simulated sweeps (exact and with the
+"""Planes of real mls_map maps (accuracy): the scenes' simulated sweeps (exact and with the
 sensor's noise) through `tiltmap-mls-map --replay` (the server's own code path), then
 `tiltmap-planes --offline` on its checkpoint, judged against the scene's faces."""
 from __future__ import annotations
@@ -63,7 +63,7 @@ def noisy_corridor(tmp_path_factory):
     return (*judged_planes(tmp, "corridor", 1.0), tmp / "map.mlsck")
 
 
-# The noisy corridor's stairs (issue 6, left open): the range noise at grazing incidence spreads
+# The noisy corridor's stairs (a known shortfall): the range noise at grazing incidence spreads
 # the far tread's hits along the beams.  Its visible strip (the nosing in front hides the rest) is
 # narrower than that smear, so its patches lie on streaks through the sensor and every normal
 # there comes out 20 deg from vertical, past max_angle: no horizontal candidate can gather them.

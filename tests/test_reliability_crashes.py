@@ -1,4 +1,4 @@
-"""Crashes (issue 9): the whole service set under the supervisor (tools/services.toml, office
+"""Crashes: the whole service set under the supervisor (tools/services.toml, office
 scene, exact ranges), a sweep of -30..0 deg (61 scans) per case.
 
 - every service SIGKILLed in turn in the middle of a sweep: back (a heartbeat from a new pid)

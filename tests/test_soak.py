@@ -1,4 +1,4 @@
-"""Soak (issue 9): continuous sweeps of a scene where things come and go
+"""Soak: continuous sweeps of a scene where things come and go
 (tests/reliability/soak_scene.json: two obstacles taking turns every 30 s) under the supervisor.
 Memory of every service sampled every 5 s (VmRSS): flat (no growth beyond the map's own, the map
 server's memory_bytes counter); no restart; the map still matches the truth at the end.

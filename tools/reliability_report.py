@@ -1,4 +1,4 @@
-"""`make reliability-report`: runs the reliability suite (issue 9) and prints one table - inputs
+"""`make reliability-report`: runs the reliability suite and prints one table - inputs
 tried per entry point, crashes, restarts and recovery times, load held per stage with drop rates
 and latencies, soak memory slopes, findings - then every figure as a `name: value unit` line.
 

@@ -1,4 +1,4 @@
-"""The planes benchmark (issue 6): the office snapshot through our extraction (similar-normal test
+"""The planes benchmark: the office snapshot through our extraction (similar-normal test
 and the original test) and through CGAL's Efficient RANSAC on the same block centres and normals
 (tiltmap-planes-bench), each judged against the scene's faces.  Prints `name: value unit` lines.
 

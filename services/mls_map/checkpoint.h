@@ -1,4 +1,4 @@
-// Checkpoint files: the map on disk, so it is never lost (issue 5).  One file per checkpoint in
+// Checkpoint files: the map on disk, so it is never lost.  One file per checkpoint in
 // the server's own directory, `checkpoint-<seq>.mlsck`, written atomically (temp file, fsync,
 // rename, fsync of the directory); the newest two are kept.
 //

@@ -1,4 +1,4 @@
-// Offline processing of a recorded log at full speed (issue 5): every POINTS message of the log
+// Offline processing of a recorded log at full speed: every POINTS message of the log
 // into a fresh grid, timed on one core, then the same figures as the benchmark.
 #pragma once
 #include <string>

@@ -1,6 +1,6 @@
 // Normals per block by PCA over its neighbourhood (docs/design.md §6; thesis §6.5 steps 1-3).
 //
-// Speed (issue 6): the blocks of each kind are laid out by (j, i) (KindGrid), so the cells i - r ..
+// Speed: the blocks of each kind are laid out by (j, i) (KindGrid), so the cells i - r ..
 // i + r of one row are one contiguous run, split in three (di < 0, di = 0, di > 0) by the dense
 // cell table; each block's points' moments sit next to its span, in that order.  A block's
 // neighbours' moments go into 9 bins by the signs of (di, dj), from which the full neighbourhood

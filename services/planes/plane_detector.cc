@@ -33,7 +33,7 @@ struct Candidate {
   bool refined = false;  // its plane was refitted on its inliers and scored again (see below)
 };
 
-// The unassigned blocks of one kind, bucketed by normal for scoring (issue 6: score only the
+// The unassigned blocks of one kind, bucketed by normal for scoring (score only the
 // blocks whose normal can be within max_angle).  A bucket is a cell of a K^3 grid over the unit
 // normal; it keeps its axis b, the largest angle rho of its members' normals from b (lines:
 // unoriented), and its members sorted by offset w = b.c.  For a candidate normal n at angle theta

@@ -1,4 +1,4 @@
-# Reliability fuzz drivers (issue 9).  Built only in the sanitized tree:
+# Reliability fuzz drivers.  Built only in the sanitized tree:
 #   cmake -S . -B build/sanitize -G Ninja -DTILTMAP_SANITIZE=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo ...
 # so the normal build never compiles them.
 if(NOT TILTMAP_SANITIZE)

@@ -1,4 +1,4 @@
-"""Load driver (issue 9): POINTS into the map server and LASER_SCAN into sync at multiples of the
+"""Load driver: POINTS into the map server and LASER_SCAN into sync at multiples of the
 device rate (682 readings x 10 Hz), measuring at the receiving end.
 
     tools/loadgen points --rate-x 1 2 5 10 --seconds 4 [--pid PID] [--url URL]
