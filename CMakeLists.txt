@@ -26,6 +26,13 @@ add_compile_options(-ffp-contract=off)
 add_compile_options(-fno-strict-aliasing)
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
+# OFF builds the plain C++ twin of every fast path only (services/common/tiltmap/simd.h): make test
+# builds that tree's unit tests too, and an ARM board gets the same code.
+option(TILTMAP_SIMD "SSE2/AVX fast paths and x86-64 inline assembly where they exist" ON)
+if(NOT TILTMAP_SIMD)
+  add_compile_definitions(TILTMAP_NO_SIMD)
+endif()
+
 option(TILTMAP_SANITIZE "Build with AddressSanitizer and UBSan (for the fuzz drivers)" OFF)
 if(TILTMAP_SANITIZE)
   # vptr is off: UBSan's vptr check flags lcm-cpp-impl.hpp's callback cast, a false positive.

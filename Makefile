@@ -15,7 +15,7 @@ APT_PACKAGES := cmake ninja-build g++ make pkg-config python3 python3-venv pytho
 
 LCM_TYPES := $(wildcard lcmtypes/*.lcm)
 
-.PHONY: setup apt venv lcmgen build sanitize viewer demo test test-fast golden bench spy soak reliability-report mutants clean
+.PHONY: setup apt venv lcmgen build sanitize nosimd viewer demo test test-fast golden bench spy soak reliability-report mutants clean
 
 setup: apt venv lcmgen build viewer
 
@@ -66,6 +66,18 @@ sanitize: $(STAMP)/venv
 	  -DLCM_PREFIX=$$($(PY) -m tiltmap.paths lcm_prefix) >/dev/null
 	flock $(BUILD)/.build.lock cmake --build $(BUILD)/sanitize -j $(JOBS) --target tiltmap-fuzz-decoders
 
+# --- the plain C++ twins of the fast paths (TILTMAP_SIMD=OFF, services/common/tiltmap/simd.h): the
+# unit tests of the three cores that have SSE/AVX or inline-assembly paths, run by `make test` -----
+NOSIMD_TESTS := sync_test mls_map_test planes_test
+nosimd: $(STAMP)/venv
+	@mkdir -p $(BUILD)
+	@[ -f $(BUILD)/nosimd/build.ninja ] || cmake -S . -B $(BUILD)/nosimd -G Ninja -DCMAKE_BUILD_TYPE=Release \
+	  -DTILTMAP_SIMD=OFF -DLCM_PREFIX=$$($(PY) -m tiltmap.paths lcm_prefix) >/dev/null
+	flock $(BUILD)/.build.lock cmake --build $(BUILD)/nosimd -j $(JOBS) --target $(NOSIMD_TESTS)
+	@for t in $(NOSIMD_TESTS); do $(BUILD)/nosimd/bin/$$t --gtest_brief=1 >$(BUILD)/nosimd/$$t.log 2>&1 || \
+	  { cat $(BUILD)/nosimd/$$t.log; echo "nosimd: $$t failed"; exit 1; }; done; \
+	  echo "nosimd: $(NOSIMD_TESTS) pass without the SIMD paths"
+
 # --- the viewer's JavaScript libraries (three.js from the npm registry, pinned by its lock file) ---
 viewer:
 	@if [ -x tools/viewer/setup.sh ]; then \
@@ -79,7 +91,7 @@ demo: setup
 
 # Every test: the C++ unit tests, then pytest inside a private network namespace so that no LCM
 # packet can reach or come from anything else on this host.
-test: setup sanitize
+test: setup sanitize nosimd
 	@t0=$$(date +%s); cd $(BUILD)/cmake && ctest --output-on-failure -j $(JOBS) && \
 	  echo "make test: C++ unit tests $$(( $$(date +%s) - t0 )) s"
 	@t0=$$(date +%s); tools/netns-run tests/run $(PYTEST_ARGS); r=$$?; \

@@ -165,8 +165,9 @@ def test_sweep_two_pans(bus):
         pts = [m for m in lis.messages["POINTS"] if m.sweep_id == first]
         z = [np.asarray(m.xyz).reshape(-1, 3)[340, 2] for m in pts]
         assert z[1] < 1.1 - 2.45 * math.sin(8 * DEG) and z[-1] > 1.1 - 2.45 * math.sin(1 * DEG)
-        # (the first scan straddles the start: its early readings saw the end of the move to -10)
-        assert np.all(np.diff(z[1:]) > 0.02)
+        # (the first scan straddles the start: its early readings saw the end of the move to -10;
+        # the last one may straddle the stop, where the tilt slows to a halt mid-scan)
+        assert np.all(np.diff(z[1:-1]) > 0.02) and z[-1] > z[-2], np.diff(z)
     finally:
         dev.close()
 

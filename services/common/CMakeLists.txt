@@ -1,5 +1,9 @@
 # Code every C++ service shares: config (TOML + command line), the LCM bus, heartbeats, logging,
 # zlib helpers, the service loop, atomic file writes.
+# Header only, for the bus-free cores too: which fast paths this build has (tiltmap/simd.h).
+add_library(tiltmap_simd INTERFACE)
+target_include_directories(tiltmap_simd INTERFACE ${CMAKE_CURRENT_SOURCE_DIR})
+
 add_library(tiltmap_common STATIC
   atomic_file.cc
   config.cc

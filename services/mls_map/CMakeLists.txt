@@ -1,5 +1,6 @@
 # mls_map: the MLS grid as a plain library (no bus), its wire/disk codecs, the server process.
 add_library(mls_grid STATIC mls_grid.cc)
+target_link_libraries(mls_grid PRIVATE tiltmap_simd)
 target_include_directories(mls_grid PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 
 add_library(mls_io STATIC block_list.cc checkpoint.cc)

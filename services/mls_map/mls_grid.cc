@@ -7,6 +7,7 @@
 #include <type_traits>
 
 #include "ray_traversal.h"
+#include "tiltmap/simd.h"
 
 namespace tiltmap::mls {
 namespace {
@@ -390,7 +391,7 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
     // (1.6 M mispredictions a sweep, cachegrind) or, given masks, spends five instructions on each.
     int64_t ni_next = ni_fx + di_fx, nj_next = nj_fx + dj_fx;
     std::ptrdiff_t move = move_j;
-#if defined(__x86_64__)
+#if defined(TILTMAP_X86_ASM)
     int64_t t = nj_fx;
     asm("cmp %[nj], %[ni]\n\t"        // along i: ni <= nj
         "cmovle %[ni], %[t]\n\t"

@@ -8,7 +8,7 @@ add_compile_options(-fno-strict-aliasing)
 
 add_library(tiltmap_planes STATIC block_normals.cc plane_detector.cc)
 target_include_directories(tiltmap_planes PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(tiltmap_planes PUBLIC Eigen3::Eigen)
+target_link_libraries(tiltmap_planes PUBLIC Eigen3::Eigen PRIVATE tiltmap_simd)
 
 add_library(tiltmap_planes_io STATIC planes_io.cc)
 target_include_directories(tiltmap_planes_io PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})

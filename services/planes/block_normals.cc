@@ -14,11 +14,9 @@
 #include <cmath>
 
 #include <Eigen/Geometry>
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
 
 #include "cell_index.h"
+#include "tiltmap/simd.h"
 #include "plane_detector.h"
 
 namespace tiltmap::planes {
@@ -28,7 +26,7 @@ namespace {
 struct Moments {
   double v[10] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
   inline void add(const Moments& m) {
-#if defined(__SSE2__)
+#if defined(TILTMAP_SSE2)
     // Five packed adds (the same sums, element by element): GCC keeps the loop scalar.
     for (int a = 0; a < 10; a += 2) _mm_storeu_pd(v + a, _mm_add_pd(_mm_loadu_pd(v + a), _mm_loadu_pd(m.v + a)));
 #else
@@ -176,7 +174,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
         for (int seg = 0; seg < 3; ++seg) {
           if (cut[seg] == cut[seg + 1]) continue;
           Moments& acc = bin[seg * 3 + sj];
-#if defined(__SSE2__)
+#if defined(TILTMAP_SSE2)
           // The sums in five registers (two moments each) instead of in memory.
           __m128d a0 = _mm_loadu_pd(acc.v), a1 = _mm_loadu_pd(acc.v + 2), a2 = _mm_loadu_pd(acc.v + 4),
                   a3 = _mm_loadu_pd(acc.v + 6), a4 = _mm_loadu_pd(acc.v + 8);

@@ -1,4 +1,4 @@
-// The thesis' Efficient RANSAC on MLS blocks (DESIGN §6; thesis §6.5 steps 1-6, §4.4.2).
+// The thesis' Efficient RANSAC on MLS blocks (docs/design.md §6; thesis §6.5 steps 1-6, §4.4.2).
 #include "plane_detector.h"
 
 #include <algorithm>
@@ -8,13 +8,11 @@
 #include <cstdlib>
 #include <cstring>
 #include <unordered_set>
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
 
 #include <Eigen/Eigenvalues>
 
 #include "cell_index.h"
+#include "tiltmap/simd.h"
 
 namespace tiltmap::planes {
 namespace {
@@ -171,7 +169,7 @@ class NormalIndex {
       const uint8_t* alive = alive_.data();
       int32_t sim = 0, cnt = 0;
       int q = q0;
-#if defined(__SSE2__)
+#if defined(TILTMAP_SSE2)
       // Four blocks at a time, the same float operations in the same order as below.
       {
         const __m128 vqx = _mm_set1_ps(qx), vqy = _mm_set1_ps(qy), vqz = _mm_set1_ps(qz);

@@ -6,7 +6,7 @@ add_library(tiltmap_sync_core STATIC
   kinematics.cc
   scan_converter.cc)
 target_include_directories(tiltmap_sync_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(tiltmap_sync_core PUBLIC Eigen3::Eigen)
+target_link_libraries(tiltmap_sync_core PUBLIC Eigen3::Eigen PRIVATE tiltmap_simd)
 target_compile_options(tiltmap_sync_core PRIVATE -O3)
 
 add_executable(tiltmap-sync sync_main.cc synchronizer.cc)

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <limits>
 
-#include <immintrin.h>
+#include "tiltmap/simd.h"
 
 namespace tiltmap::sync {
 namespace {
@@ -48,7 +48,7 @@ struct ScanKernel {
   float V_rel_lo, inv_tol;          // origin bucket = floor((tilt − Vmid − V_rel_lo) / tol)
 };
 
-__attribute__((target_clones("avx512f", "avx2", "default")))
+TILTMAP_TARGET_CLONES
 void run_kernel(const ScanKernel& k, float* __restrict X, float* __restrict Y, float* __restrict Z,
                 float* __restrict VAR, int32_t* __restrict OI) {
   // Locals, so the compiler knows the stores cannot change them (and vectorises the loop).
@@ -85,6 +85,7 @@ void run_kernel(const ScanKernel& k, float* __restrict X, float* __restrict Y, f
 // would store each float on its own).
 void interleave_xyz(const float* x, const float* y, const float* z, int n, float* out) {
   int i = 0;
+#if defined(TILTMAP_SSE2)
   for (; i + 4 <= n; i += 4) {
     const __m128 vx = _mm_loadu_ps(x + i), vy = _mm_loadu_ps(y + i), vz = _mm_loadu_ps(z + i);
     const __m128 xy0 = _mm_unpacklo_ps(vx, vy);                            // x0 y0 x1 y1
@@ -97,6 +98,7 @@ void interleave_xyz(const float* x, const float* y, const float* z, int n, float
     _mm_storeu_ps(out + 3 * i + 4, _mm_shuffle_ps(t1, xy1, _MM_SHUFFLE(1, 0, 2, 0)));  // y1 z1 x2 y2
     _mm_storeu_ps(out + 3 * i + 8, _mm_shuffle_ps(t2, t3, _MM_SHUFFLE(2, 0, 2, 0)));   // z2 x3 y3 z3
   }
+#endif
   for (; i < n; ++i) {
     out[3 * i] = x[i];
     out[3 * i + 1] = y[i];

@@ -270,7 +270,22 @@ def allowed_origins(bind: str, port: int, extra=()) -> set[str]:
     return {f"http://{n}:{port}" for n in names} | {o.rstrip("/").lower() for o in extra}
 
 
-class _HTTPServer6(ThreadingHTTPServer):
+class _HTTPServer(ThreadingHTTPServer):
+    """socketserver prints a traceback for a request that raised (a page closed mid-answer);
+    here it is counted (request_errors) and logged once per kind of error."""
+    viewer: "ViewerServer | None" = None
+
+    def handle_error(self, request, client_address):
+        err = sys.exc_info()[1]
+        if self.viewer is None:
+            return super().handle_error(request, client_address)
+        self.viewer.count("request_errors")
+        self.viewer.log_once(f"request_error:{type(err).__name__}",
+                             f"a request from {client_address[0]} ended with {type(err).__name__}: {err} "
+                             "(counted as request_errors; logged once per kind)")
+
+
+class _HTTPServer6(_HTTPServer):
     address_family = socket.AF_INET6
 
 
@@ -298,8 +313,9 @@ class ViewerServer:
         self.bus_time_us = 0
         self.source_done = False
         self.bind = bind
-        server_class = _HTTPServer6 if ":" in bind else ThreadingHTTPServer
+        server_class = _HTTPServer6 if ":" in bind else _HTTPServer
         self.http = server_class((bind, port), self._handler_class())
+        self.http.viewer = self
         self.http.daemon_threads = True
         self.port = self.http.server_address[1]
         self.origins = allowed_origins(bind, self.port, allow_origins)
