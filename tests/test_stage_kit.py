@@ -323,3 +323,15 @@ def test_the_system_python_is_pointed_to_the_projects(bus, tmp_path):
     text = str(e.value)
     assert "restart policy is 'never'" in text and "No module named 'tiltmap'" in text
     assert "run it with the project's Python" in text and ".venv/bin/python" in text
+
+
+def test_a_cpp_service_beats_under_the_name_the_supervisor_gives_it(bus, tmp_path):
+    """The C++ services take their heartbeat's name from $TILTMAP_SERVICE_NAME as the stage kit
+    does (a C++ program swapped in for another stage is ready under that stage's name); a `name`
+    in the config still wins."""
+    beats = bus.listen({"HEARTBEAT": heartbeat_t})
+    given = bus.spawn([paths.binary("tiltmap-planes")], "given", env={"TILTMAP_SERVICE_NAME": "planes_b"})
+    both = bus.spawn([paths.binary("tiltmap-planes"), "--set", "name=planes_c"], "both",
+                     env={"TILTMAP_SERVICE_NAME": "planes_b"})
+    beats.wait_for("HEARTBEAT", lambda m: m.pid == given.pid and m.name == "planes_b", timeout=10)
+    beats.wait_for("HEARTBEAT", lambda m: m.pid == both.pid and m.name == "planes_c", timeout=10)

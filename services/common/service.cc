@@ -5,16 +5,25 @@
 #include <cerrno>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <stdexcept>
 
 namespace tiltmap {
 namespace {
 std::atomic<bool> g_stop{false};
 void on_signal(int) { g_stop = true; }
+
+// The heartbeat's name: `name` from the config, else the one the supervisor gave the program
+// ($TILTMAP_SERVICE_NAME: a C++ stage swapped in for another under that stage's name), else the
+// program's own (the same order as the Python stage kit, tiltmap/stage.py).
+std::string service_name(const std::string& default_name, const Config& config) {
+  const char* given = std::getenv("TILTMAP_SERVICE_NAME");
+  return config.get_string("name", given && *given ? std::string(given) : default_name);
+}
 }  // namespace
 
 Service::Service(const std::string& default_name, const Config& config)
-    : name_(config.get_string("name", default_name)), config_(config) {
+    : name_(service_name(default_name, config)), config_(config) {
   set_log_name(name_);
   std::string url = lcm_url(config);
   if (config.help_requested()) {
