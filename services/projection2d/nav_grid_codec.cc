@@ -99,7 +99,8 @@ DecodedNavGrid decode_nav_grid_message(const tiltmap_lcm::nav_grid_t& m) {
   std::vector<uint8_t> mrpt_bytes, cls;
   if (m.encoding == 1) {
     try {
-      mrpt_bytes = zlib_decompress(m.mrpt_gridmap.data(), m.mrpt_gridmap.size(), kMaxGridBlobBytes);
+      if (!m.mrpt_gridmap.empty())
+        mrpt_bytes = zlib_decompress(m.mrpt_gridmap.data(), m.mrpt_gridmap.size(), kMaxGridBlobBytes);
       cls = zlib_decompress(m.classes.data(), m.classes.size(), kMaxGridBlobBytes);
     } catch (const std::exception& e) {
       throw NavGridError(std::string("zlib: ") + e.what());
@@ -124,6 +125,11 @@ DecodedNavGrid decode_nav_grid_message(const tiltmap_lcm::nav_grid_t& m) {
     if (c < kUnknown || c > kNegative) throw NavGridError("class value out of range");
     d.grid.classes[k] = c;
     ++d.grid.counts[static_cast<size_t>(c)];
+  }
+  if (mrpt_bytes.empty()) {
+    d.occupancy = to_occupancy_grid(d.grid);
+    d.occupancy_from_classes = true;
+    return d;
   }
   d.occupancy = deserialize_grid(mrpt_bytes.data(), mrpt_bytes.size());
   if (static_cast<int>(d.occupancy.getSizeX()) != m.width || static_cast<int>(d.occupancy.getSizeY()) != m.height)

@@ -31,10 +31,13 @@ mrpt::maps::COccupancyGridMap2D deserialize_grid(const uint8_t* data, size_t n);
 tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& grid, const ProjectionParams& params,
                                               int64_t snapshot_seq, int64_t utime, bool compress = true);
 
-// Both blobs of a message, inflated and checked against its geometry (throws NavGridError).
+// Both blobs of a message, inflated and checked against its geometry (throws NavGridError).  A
+// message without MRPT's grid (n_mrpt_bytes = 0: a projection stage that sends only the class
+// raster, such as the Python example) gets one made from its classes, as projection2d makes it.
 struct DecodedNavGrid {
   NavGrid grid;  // classes and geometry (floor_z empty)
   mrpt::maps::COccupancyGridMap2D occupancy;
+  bool occupancy_from_classes = false;  // the message carried no MRPT grid
 };
 DecodedNavGrid decode_nav_grid_message(const tiltmap_lcm::nav_grid_t& msg);
 
