@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tiltmap import lcmlog, nav_io, paths, planes_io
-from tiltmap_lcm import mls_snapshot_t, nav_grid_t, plane_list_t
+from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, plane_list_t
 
 REPO = paths.REPO
 EXAMPLES = REPO / "tools" / "examples"
@@ -75,6 +75,10 @@ def test_projection_swapped_for_the_python_example(tmp_path):
     assert_the_kit_ran_it(out, summary, "projection2d", "tiltmap-projection2d", "tools/examples/projection_floor.py")
     grids = lcmlog.decode_all(out / "bus.lcmlog", "NAV_GRID", nav_grid_t)
     assert grids and all(g.n_mrpt_bytes == 0 for g in grids)  # the example leaves MRPT's grid out
+    # nav takes such a grid (it makes MRPT's grid from the classes) and refuses none of them
+    beats = [h for h in lcmlog.decode_all(out / "bus.lcmlog", "HEARTBEAT", heartbeat_t) if h.name == "nav"]
+    nav = dict(zip(beats[-1].counter_names, beats[-1].counter_values))
+    assert nav.get("grids_in", 0) >= 1 and nav.get("rejected_grid", 0) == 0, nav
     files = nav_io.read_nav_files(out)
     final = [g for g in grids if np.array_equal(nav_io.decode_nav_grid(g).classes, files["classes"])]
     assert final, "nav_classes.pgm is none of the NAV_GRIDs on the bus"
