@@ -79,3 +79,22 @@ TEST(NavGridCodec, HostileMessagesThrow) {
   bad.encoding = 9;
   EXPECT_THROW(tp::decode_nav_grid_message(bad), tp::NavGridError);
 }
+
+TEST(NavGridCodec, AMessageWithoutMrptsGridGetsOneFromItsClasses) {
+  // A projection stage that sends only the class raster (tools/examples/projection_floor.py).
+  tp::NavGrid g = sample_grid(40, 30);
+  for (bool compress : {true, false}) {
+    auto msg = tp::make_nav_grid_message(g, tp::ProjectionParams{}, 1, 1, compress);
+    auto full = tp::decode_nav_grid_message(msg);
+    EXPECT_FALSE(full.occupancy_from_classes);
+    msg.mrpt_gridmap.clear();
+    msg.n_mrpt_bytes = 0;
+    auto d = tp::decode_nav_grid_message(msg);
+    EXPECT_TRUE(d.occupancy_from_classes);
+    EXPECT_EQ(d.grid.classes, g.classes);
+    ASSERT_EQ(d.occupancy.getSizeX(), full.occupancy.getSizeX());
+    ASSERT_EQ(d.occupancy.getSizeY(), full.occupancy.getSizeY());
+    for (int y = 0; y < 30; ++y)
+      for (int x = 0; x < 40; ++x) EXPECT_EQ(d.occupancy.getCell(x, y), full.occupancy.getCell(x, y));
+  }
+}
