@@ -15,7 +15,7 @@ APT_PACKAGES := cmake ninja-build g++ make pkg-config python3 python3-venv pytho
 
 LCM_TYPES := $(wildcard lcmtypes/*.lcm)
 
-.PHONY: setup apt venv lcmgen build sanitize nosimd viewer demo test test-fast golden bench spy soak reliability-report mutants clean
+.PHONY: setup apt venv lcmgen build sanitize nosimd lint viewer demo test test-fast golden bench spy soak reliability-report mutants clean
 
 setup: apt venv lcmgen build viewer
 
@@ -84,6 +84,10 @@ viewer:
 	  command -v npm >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm); \
 	  tools/viewer/setup.sh; \
 	fi
+
+# --- lint: ruff over every Python file (configured in pyproject.toml); CI runs it before the tests ---
+lint: venv
+	$(VENV)/bin/ruff check $(ROOT)
 
 # --- the two README commands ----------------------------------------------------------------------
 demo: setup

@@ -48,7 +48,7 @@ def figure_rows(text: str) -> list[tuple[str, str, str]]:
 
 def write_figures_md(results: dict[str, tuple[int, str]]) -> None:
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    out = [f"# Benchmark figures (`make bench`)", "",
+    out = ["# Benchmark figures (`make bench`)", "",
            f"- date: {now}", f"- commit: {commit()}", f"- CPU: {cpu_model()}, {os.cpu_count()} cores", "",
            "Every figure of one run; a ratio's baseline was measured in the same program run, on the same",
            "input, doing the same work (see each stage's README for what a figure means).", ""]

@@ -63,7 +63,8 @@ class FakeUrg(threading.Thread):
         elif cmd == b"SCIP2.0":
             self.w(scip.reply(echo, b"0E"))
         elif cmd in (b"VV", b"PP", b"II"):
-            info = {b"VV": [("VEND", "Hokuyo"), ("PROD", "URG-04LX"), ("FIRM", "3.4"), ("PROT", "SCIP 2.0"), ("SERI", "H0")],
+            info = {b"VV": [("VEND", "Hokuyo"), ("PROD", "URG-04LX"), ("FIRM", "3.4"), ("PROT", "SCIP 2.0"),
+                            ("SERI", "H0")],
                     b"PP": [("MODL", "URG-04LX"), ("DMIN", "20"), ("DMAX", "5600"), ("ARES", "1024"),
                             ("AMIN", "44"), ("AMAX", "725"), ("AFRT", "384"), ("SCAN", "600")],
                     b"II": [("MODL", "URG-04LX"), ("LASR", "ON"), ("SCSP", "600"), ("MESM", "Normal"),
@@ -153,7 +154,8 @@ def test_laser_driver_read_loop_survives_garbage():
     if bad:
         metrics.finding("laser_driver.pty", f"{len(bad)} scans published that the device never sent validly, "
                         f"e.g. timestamp {bad[0]['device_timestamp_raw']} (kinds sent: {dev.kinds})")
-    refused = sum(v for k, v in counters.items() if k.startswith("frames_") or k in ("garbage_overflows", "bad_replies"))
+    refused = sum(v for k, v in counters.items()
+                  if k.startswith("frames_") or k in ("garbage_overflows", "bad_replies"))
     metrics.record("fuzz.laser_driver.pty.inputs", sum(dev.kinds.values()), "count")
     metrics.record("fuzz.laser_driver.pty.crashes", 0 if alive else 1, "count")
     metrics.record("fuzz.laser_driver.pty.silent_garbage", len(bad), "count")

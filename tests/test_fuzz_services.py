@@ -232,8 +232,10 @@ def test_service_survives_hostile_publishers(bus, service, tmp_path):
         metrics.record(f"fuzz.{service}.{phase}.inputs", len(sent), "count")
         if not alive or hb is None or report:
             culprit = pin_down(bus, service, sent[-20:], tmp_path, phase) if not alive else None
-            text = (f"{service} ({inst.build}) [{phase}] {'died (rc %s)' % inst.p.returncode if not alive else 'stopped answering' if hb is None else 'sanitizer report'}"
-                    f" after {len(sent)} messages; "
+            text = (f"{service} ({inst.build}) [{phase}] "
+                    + ('died (rc %s)' % inst.p.returncode if not alive
+                       else 'stopped answering' if hb is None else 'sanitizer report')
+                    + f" after {len(sent)} messages; "
                     + (f"culprit {culprit[0]} {culprit[1][:120].hex()} ({len(culprit[1])} bytes): {culprit[2]}"
                        if culprit else f"log: {report[-1500:] or bus.log_of(inst.p)[-800:]}"))
             findings.append(text)
@@ -334,7 +336,8 @@ def test_service_tiny_message_huge_count(bus, service, tmp_path):
         metrics.record(f"fuzz.{service}.bomb.{channel}.rss_peak", (peak - base) / 1024.0, "MiB")
         if not alive or gap is None or gap > 2.6 or peak - base > 100_000:
             what = ("died: " + sanitizer_reports(bus.workdir, inst.name)[-600:]) if not alive else \
-                (f"loop stalled (no 2 heartbeats within {gap if gap else '>6'} s)" if gap is None or gap > 2.6 else "") + \
+                (f"loop stalled (no 2 heartbeats within {gap if gap else '>6'} s)"
+                 if gap is None or gap > 2.6 else "") + \
                 (f" RSS +{(peak - base) / 1024:.0f} MiB" if peak - base > 100_000 else "")
             text = (f"{service} ({inst.build}): {len(data)}-byte {cls.__name__} on {channel} with "
                     f"{first_count(cls)}=0x3FFFFFFF and empty arrays -> {what}; input {data.hex()}; "

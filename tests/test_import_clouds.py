@@ -101,7 +101,8 @@ def test_pcd_binary_compressed_with_extra_fields(tmp_path, cloud):
 
 def test_ply_and_xyz(tmp_path, cloud):
     n = len(cloud)
-    head = f"ply\nformat binary_little_endian 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {n}\n"
+            "property float x\nproperty float y\nproperty float z\nend_header\n")
     (tmp_path / "c.ply").write_bytes(head.encode() + cloud.tobytes())
     assert np.allclose(read_cloud(tmp_path / "c.ply")[0], cloud)
     head_a = head.replace("binary_little_endian", "ascii")
@@ -112,10 +113,12 @@ def test_ply_and_xyz(tmp_path, cloud):
 
 
 @pytest.mark.parametrize("name, body, message", [
-    ("t.pcd", b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 10\nHEIGHT 1\nPOINTS 10\nDATA binary\n" + b"\0" * 20, "truncated"),
+    ("t.pcd", b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 10\nHEIGHT 1\nPOINTS 10\n"
+              b"DATA binary\n" + b"\0" * 20, "truncated"),
     ("h.pcd", b"VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nPOINTS 1\nDATA ascii\n1 2\n", "no 'z' field"),
     ("n.pcd", b"VERSION 0.7\nFIELDS x y z\n", "header ends before DATA"),
-    ("b.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nend_header\n\0\0", "truncated"),
+    ("b.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\n"
+              b"property float z\nend_header\n\0\0", "truncated"),
     ("x.xyz", b"1 2 3\n4 five 6\n", "bad number"),
     ("e.xyz", b"# nothing\n", "no points"),
     ("u.obj", b"v 1 2 3\n", "unknown cloud format"),
@@ -191,7 +194,8 @@ def test_pcd_rgb_intensity_and_nan_rows_are_kept_aligned(tmp_path, cloud):
         assert c.attrs["rgb"].dtype == np.uint32 and np.array_equal(c.attrs["rgb"], rgb[keep])  # exact bits
         assert c.attrs["intensity"].dtype == np.float32 and np.allclose(c.attrs["intensity"], intensity[keep])
     # rgba as an unsigned integer field (alpha dropped), ascii
-    head = "VERSION 0.7\nFIELDS x y z rgba\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n"
+    head = ("VERSION 0.7\nFIELDS x y z rgba\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\n"
+            "DATA ascii\n")
     (tmp_path / "u.pcd").write_text(head + f"0 0 1 {0xFF102030}\n1 0 1 {0x80A0B0C0}\n")
     assert list(read_cloud(tmp_path / "u.pcd").attrs["rgb"]) == [0x102030, 0xA0B0C0]
 
@@ -212,13 +216,16 @@ def test_ply_colours_and_intensity(tmp_path, cloud):
     assert np.array_equal(c.attrs["rgb"], expect)
     assert np.allclose(c.attrs["intensity"], rec["scalar_Intensity"])
     ascii_head = head.replace("binary_little_endian", "ascii")
-    rows = "".join(f"{r['x']} {r['y']} {r['z']} {r['red']} {r['green']} {r['blue']} {r['scalar_Intensity']}\n" for r in rec)
+    rows = "".join(f"{r['x']} {r['y']} {r['z']} {r['red']} {r['green']} {r['blue']} {r['scalar_Intensity']}\n"
+                   for r in rec)
     (tmp_path / "a.ply").write_text(ascii_head + rows)
     assert np.array_equal(read_cloud(tmp_path / "a.ply").attrs["rgb"], expect)
 
 
-PCD_HEAD = "# a comment\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {w}\nHEIGHT {h}\nPOINTS {n}\nDATA ascii\n"
-PLY_HEAD = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+PCD_HEAD = ("# a comment\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {w}\nHEIGHT {h}\n"
+            "POINTS {n}\nDATA ascii\n")
+PLY_HEAD = ("ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+            "end_header\n")
 
 
 @pytest.mark.parametrize("name, body, where", [
@@ -226,7 +233,8 @@ PLY_HEAD = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\npropert
     ("row.pcd", PCD_HEAD.format(w=3, h=1, n=3) + "1 2 3\n1 2\n1 2 3\n", "row.pcd:12: 2 values, FIELDS/COUNT say 3"),
     ("long.pcd", PCD_HEAD.format(w=2, h=1, n=2) + "1 2 3\n1 2 3\n1 2 3\n", "long.pcd:13: more rows than"),
     ("short.pcd", PCD_HEAD.format(w=3, h=1, n=3) + "1 2 3\n1 2 3\n", "short.pcd:13: truncated ASCII data"),
-    ("count.ply", PLY_HEAD.format(n=2) + "1 2 3\n1 2 3\n1 2 3\n", "count.ply:10: more rows than the header's vertex count 2"),
+    ("count.ply", PLY_HEAD.format(n=2) + "1 2 3\n1 2 3\n1 2 3\n",
+     "count.ply:10: more rows than the header's vertex count 2"),
     ("row.ply", PLY_HEAD.format(n=3) + "1 2 3\n1 2 3 4\n1 2 3\n", "row.ply:9: 4 values, the vertex element has 3"),
     ("num.ply", PLY_HEAD.format(n=2) + "1 2 3\n1 x 3\n", "num.ply:9: bad number 'x'"),
 ])
@@ -317,7 +325,8 @@ def test_poses_file_named_and_tum(tmp_path):
                      "other.pcd 9 9 9 0 0 0\n")
     poses = match_poses(read_poses(named), ["d/scan000.3d.xz", "d/scan001.3d.xz"], named)
     assert [p.line for p in poses] == [3, 2]
-    assert np.allclose(poses[1].translation, (1, 2, 0.5)) and np.allclose(poses[1].rotation, rotation_rpy(0, 0, math.pi / 2))
+    assert (np.allclose(poses[1].translation, (1, 2, 0.5)) and
+            np.allclose(poses[1].rotation, rotation_rpy(0, 0, math.pi / 2)))
     with pytest.raises(PoseFileError, match="no pose for d/scan002.pcd"):
         match_poses(read_poses(named), ["d/scan002.pcd"], named)
     tum = tmp_path / "tum.txt"

@@ -75,7 +75,8 @@ def test_reader_counts_and_the_poses_register_the_scans():
         r = np.linalg.norm(c.points, axis=1)
         assert r.min() >= 48 and r.max() < 3276 * 0.999
         clouds.append(prepare_cloud(f.name, c.points, c.origin, units=c.units, pose=(c.pose[0], c.pose[1] * 0.01)))
-    assert np.allclose([c.origin for c in clouds], [(0, 0, 0), (1.569, 0.031, -0.075), (3.380, 0.080, -0.154)], atol=2e-3)
+    assert np.allclose([c.origin for c in clouds], [(0, 0, 0), (1.569, 0.031, -0.075), (3.380, 0.080, -0.154)],
+                       atol=2e-3)
     rng = np.random.default_rng(0)
     ref = clouds[0].points[np.linalg.norm(clouds[0].points, axis=1) < 8]
     for c, limit in zip(clouds[1:], (0.05, 0.12)):
@@ -215,7 +216,8 @@ def free_floor_between_walls(run) -> tuple[float, dict]:
     classes, cx, cy, inside, sensors = corridor_grid(run)
     near = np.min([np.hypot(cx - x, cy - y) for x, y in sensors[:, :2]], axis=0) < 5.0
     cells = inside & near & (cx >= sensors[0, 0])
-    counts = {name: int((classes[cells] == k).sum()) for k, name in enumerate(("unknown", "free", "obstacle", "negative"))}
+    counts = {name: int((classes[cells] == k).sum())
+              for k, name in enumerate(("unknown", "free", "obstacle", "negative"))}
     return counts["free"] / max(cells.sum(), 1), counts
 
 

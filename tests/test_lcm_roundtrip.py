@@ -26,7 +26,8 @@ LCM_FILES = sorted(p.stem for p in (paths.REPO / "lcmtypes").glob("*.lcm"))
 def roundtrip_binary():
     """Brought up to date when a type or the program changed since the last build (the build lock
     is shared with everybody building in this tree, so it is taken only then)."""
-    sources = list((paths.REPO / "lcmtypes").glob("*.lcm")) + [paths.REPO / "tests" / "lcm_roundtrip" / f for f in ("CMakeLists.txt", "roundtrip_main.cc")]
+    sources = (list((paths.REPO / "lcmtypes").glob("*.lcm")) +
+               [paths.REPO / "tests" / "lcm_roundtrip" / f for f in ("CMakeLists.txt", "roundtrip_main.cc")])
     if BINARY.exists() and BINARY.stat().st_mtime >= max(p.stat().st_mtime for p in sources):
         return BINARY
     r = subprocess.run(["flock", str(paths.BUILD / ".build.lock"), "cmake", "--build", str(paths.CMAKE_BUILD),

@@ -79,7 +79,8 @@ def test_map_server_under_points_load(bus, tmp_path):
     accounted = final["scans_in"] + final["scans_dropped_overload"] + final["scans_seq_gaps"]
     assert 0.99 * sent <= accounted <= sent, (sent, final)
     if r.achieved < 0.9 * r.offered and final["scans_in"] < sent:
-        assert r.dropped > 0, f"overloaded ({r.achieved / r.offered:.2f} of the offered rate inserted), scans lost, none counted: {r}"
+        assert r.dropped > 0, (f"overloaded ({r.achieved / r.offered:.2f} of the offered rate inserted), "
+                               f"scans lost, none counted: {r}")
     peaks = [res.rss_peak_mb for res in results.values()]
     assert max(peaks) < 300, peaks
     assert results[RATES[-1]].rss_peak_mb < results[1].rss_peak_mb + 150, peaks
@@ -135,7 +136,8 @@ def test_snapshot_consumers_under_snapshot_flood(bus, tmp_path):
     snap = src.wait_for("MLS_SNAPSHOT_SRC", lambda m: m.nblocks > 1000, timeout=10)
     bus.stop(mls)
     data = snap.encode()
-    planes = bus.spawn([paths.binary("tiltmap-planes"), "--config", paths.REPO / "services/planes/planes.toml"], "planes")
+    planes = bus.spawn([paths.binary("tiltmap-planes"), "--config",
+                        paths.REPO / "services/planes/planes.toml"], "planes")
     proj = bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
                       paths.REPO / "services/projection2d/projection2d.toml"], "projection2d")
     out = bus.listen({"PLANES": plane_list_t, "NAV_GRID": nav_grid_t, "HEARTBEAT": heartbeat_t})

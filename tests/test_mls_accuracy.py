@@ -75,7 +75,8 @@ def test_below_floor_level_at_its_true_height(built):
     # and the blocks down there lie on the true surfaces
     low = acc["cols"]["z"] < -0.03
     assert (mls_eval.block_surface_distance(scene, {k: v[low] for k, v in acc["cols"].items()
-                                                    if k not in ("observed_z_min", "observed_z_max")}) <= 0.05).mean() >= 0.99
+                                                    if k not in ("observed_z_min", "observed_z_max")})
+            <= 0.05).mean() >= 0.99
     assert np.mean(ok) >= 0.98, (name, np.mean(ok))
     if name == "corridor":  # the treads the robot sees, at their true heights
         for z, x0, x1 in [(-0.34, 7.5, 8.0), (-0.68, 8.5, 10.0)]:

@@ -9,9 +9,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from tiltmap import mls_io, paths
+from tiltmap import paths
 from tiltmap.scene import Scene
 from tiltmap.snapshot import decode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_request_t, mls_snapshot_t, point_cloud_t

@@ -49,7 +49,6 @@ def heartbeat(listener, predicate=lambda c: True, timeout=10.0, after: float | N
     while True:
         with listener.cond:
             hbs = [m for m in listener.messages["HEARTBEAT"] if m.name == "mls_map"]
-            stamps = getattr(listener, "_stamps", None)
         for m in reversed(hbs):
             c = dict(zip(m.counter_names, m.counter_values))
             if predicate(c):
@@ -125,7 +124,8 @@ def test_points_in_snapshot_out_with_request_id(bus, tmp_path, office_clouds):
     assert (xc > 3.95).all() and (xc < 5.25).all() and (yc > 3.55).all() and (yc < 4.45).all()
     assert (np.abs(rc["z"] - 0.75) < 0.02).sum() > 10  # the table top
     # sections
-    hs = ask(bus, listener, 4244, mls_request_t.HORIZONTAL_SECTION, "MLS_SECTION", section_z=0.75, section_tolerance=0.01)
+    hs = ask(bus, listener, 4244, mls_request_t.HORIZONTAL_SECTION, "MLS_SECTION", section_z=0.75,
+             section_tolerance=0.01)
     hb = decode_snapshot(hs.map)
     assert hs.kind == mls_request_t.HORIZONTAL_SECTION and hb.nblocks > 50
     hz = mls_io.columns(hb)
@@ -152,7 +152,8 @@ def test_sweep_done_publishes_a_snapshot(bus, tmp_path, office_clouds):
     wait_ready(listener)
     feed(bus, listener, clouds[:5])
     st = sweep_status_t()
-    st.utime, st.request_id, st.sweep_id, st.state, st.npans, st.progress, st.message = 5, 1, 0, sweep_status_t.DONE, 1, 1.0, ""
+    st.utime, st.request_id, st.sweep_id, st.state, st.npans, st.progress, st.message = (
+        5, 1, 0, sweep_status_t.DONE, 1, 1.0, "")
     bus.publish("SWEEP_STATUS", st)
     snap = listener.wait_for("MLS_SNAPSHOT", lambda m: m.request_id == 0, timeout=5)
     assert snap.points_inserted == sum(c.npoints for c in clouds[:5])

@@ -141,7 +141,8 @@ def test_cli_text_json_and_exit_codes(tmp_path, devices):
 def test_by_id_names_are_preferred_and_written(tmp_path, devices):
     by_id = tmp_path / "by-id"
     by_id.mkdir()
-    (by_id / "usb-Hokuyo_Data_Flex_for_USB_URG-Series_USB_Driver-if00").symlink_to(os.path.realpath(devices.laser_link.path))
+    (by_id / "usb-Hokuyo_Data_Flex_for_USB_URG-Series_USB_Driver-if00").symlink_to(
+        os.path.realpath(devices.laser_link.path))
     (by_id / "usb-FTDI_FT232R_USB_UART_A900abcd-if00-port0").symlink_to(os.path.realpath(devices.ptu_link.path))
     ports = probe.list_ports([devices.laser_link.path, devices.ptu_link.path], by_id_dir=str(by_id), patterns=())
     assert [p.path for p in ports] == sorted(str(p) for p in by_id.iterdir())

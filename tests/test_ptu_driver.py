@@ -73,7 +73,8 @@ def test_moves_publish_motions_and_out_of_limit_commands_are_refused(bus, tmp_pa
     bus.publish("PTU_COMMAND", ptu_command(ptu_command_t.MOVE_RELATIVE, TILT, 0, math.radians(-10),
                                            tilt_speed=math.radians(20), request_id=10))
     m = L.wait_for("PTU_MOTION", lambda m: m.request_id == 10, timeout=5)
-    assert m.to_steps == t.to_steps + round(math.radians(-10) / RES) and m.speed_steps_s == round(math.radians(20) / RES)
+    assert (m.to_steps == t.to_steps + round(math.radians(-10) / RES) and
+            m.speed_steps_s == round(math.radians(20) / RES))
     bus.publish("PTU_COMMAND", ptu_command(ptu_command_t.SET_SPEED, TILT, 0, math.radians(5),
                                            request_id=11))
     m2 = L.wait_for("PTU_MOTION", lambda m: m.request_id == 11, timeout=5)

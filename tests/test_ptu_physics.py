@@ -93,7 +93,8 @@ def test_devsim_imports_nothing_of_the_models_it_judges():
                     r"ptu_driver(\.|\s+import\s+.*\b)profile\b|laser_driver(\.|\s+import\s+.*\b)timing\b"
                     r"|\bsync\b", s):
                 bad.append(f"{f.relative_to(paths.REPO)}: {s}")
-    assert not bad, "devsim must not import the driver's motion model, the laser driver's timing or sync: " + "; ".join(bad)
+    assert not bad, ("devsim must not import the driver's motion model, the laser driver's timing or sync: " +
+                     "; ".join(bad))
 
 
 def test_devsim_does_not_load_them_indirectly_either():

@@ -2,7 +2,6 @@
 Python API driven in-process (as `./tiltmap run` does)."""
 from __future__ import annotations
 
-import os
 import sys
 import textwrap
 import time

@@ -2,7 +2,6 @@
 against an independent beam model (test_sync_common.beam_points)."""
 from __future__ import annotations
 
-import math
 import os
 import time
 

@@ -195,7 +195,6 @@ def test_sweep_fails_without_ptu_state_or_laser(bus):
     s = final_status(lis, 43, 10)
     assert s.state == sweep_status_t.FAILED and "no PTU_STATE" in s.message
     # The PTU is there and at the start, but the laser is silent.
-    t = now_us()
     stop = threading.Event()
 
     def states():

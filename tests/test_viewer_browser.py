@@ -99,7 +99,8 @@ def test_replayed_log_renders_blocks_in_both_colours_and_the_grid(bus, browser, 
     # the panel: sweep done, the map's numbers, six services all fresh
     text = browser.evaluate("document.getElementById('panel').innerText")
     assert "sweep 1: done" in text and f"{final.nblocks} blocks" in text and "4 planes" in text
-    rows = browser.evaluate("[...document.querySelectorAll('#services tbody tr')].map(r => r.className + ':' + r.cells[1].textContent)")
+    rows = browser.evaluate("[...document.querySelectorAll('#services tbody tr')]"
+                            ".map(r => r.className + ':' + r.cells[1].textContent)")
     assert sorted(rows) == [":ready"] * 6
     # the robot where the log put it, the laser at the sweep's last tilt (15°), drawn in magenta
     pose_tilt = browser.evaluate("[tiltmapViewer.pose.x, tiltmapViewer.pose.y, tiltmapViewer.ptu.tilt]")
@@ -165,7 +166,8 @@ def test_live_bus_shows_the_map_and_greys_a_silent_service(bus, browser, tmp_pat
         bus.publish("HEARTBEAT", vs.heartbeat("mls_map", now(), 2))
         time.sleep(0.5)
     browser.wait_for(f"document.title === 'rendered {body.nblocks} blocks and grid'", 20)
-    rows = browser.evaluate("[...document.querySelectorAll('#services tbody tr')].map(r => r.cells[0].textContent + ':' + r.className)")
+    rows = browser.evaluate("[...document.querySelectorAll('#services tbody tr')]"
+                            ".map(r => r.cells[0].textContent + ':' + r.className)")
     assert sorted(rows) == ["mls_map:", "sync:stale"], rows
     time.sleep(0.3)
     shot = read_png(browser.screenshot(tmp_path / "live.png"))[:, PANEL_W:, :3]

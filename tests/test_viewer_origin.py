@@ -9,7 +9,6 @@ import json
 import os
 import re
 import socket
-import subprocess
 import sys
 import time
 
@@ -28,7 +27,7 @@ def handshake(host: str, port: int, origin: str | None, host_header: str | None 
     non-browser client); returns (status code, the socket just after the answer's headers)."""
     sock = socket.create_connection((host, port), timeout=10)
     key = base64.b64encode(os.urandom(16)).decode()
-    lines = [f"GET /ws HTTP/1.1", f"Host: {host_header or f'{host}:{port}'}", "Upgrade: websocket",
+    lines = ["GET /ws HTTP/1.1", f"Host: {host_header or f'{host}:{port}'}", "Upgrade: websocket",
              "Connection: Upgrade", f"Sec-WebSocket-Key: {key}", "Sec-WebSocket-Version: 13"]
     if origin is not None:
         lines.append(f"Origin: {origin}")

@@ -21,8 +21,8 @@ from collections import defaultdict
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-TESTS = ["tests/test_fuzz_parsers.py", "tests/test_fuzz_drivers.py", "tests/test_fuzz_services.py", "tests/test_reliability_crashes.py",
-         "tests/test_load.py", "tests/test_soak.py", "tests/test_multihost.py"]
+TESTS = ["tests/test_fuzz_parsers.py", "tests/test_fuzz_drivers.py", "tests/test_fuzz_services.py",
+         "tests/test_reliability_crashes.py", "tests/test_load.py", "tests/test_soak.py", "tests/test_multihost.py"]
 
 
 def run_suite(out: Path, only: str | None, soak_minutes: float | None) -> int:
@@ -85,7 +85,8 @@ def report(figures: dict, findings: list[dict]) -> list[tuple[str, float, str]]:
     # crashes: a service process that died (hostile publishers, bombs); decoder failures: an
     # exception escaping a generated decode(), an ASan abort (huge allocation) or a UBSan report in
     # the in-process decoder fuzzer
-    svc_keys = [k for k in figures if re.match(r"fuzz\.[a-z0-9_]+\.(decodable|disagreeing|garbage|bomb\.[A-Z_]+)\.crashes$", k)]
+    svc_keys = [k for k in figures
+                if re.match(r"fuzz\.[a-z0-9_]+\.(decodable|disagreeing|garbage|bomb\.[A-Z_]+)\.crashes$", k)]
     crashes = int(sum(figures[k][0] for k in svc_keys))
     dec_keys = [k for k in figures if k in ("fuzz.decoders.threw", "fuzz.decoders.crashes", "fuzz.decoders.ub_reports")]
     decoder_failures = int(sum(figures[k][0] for k in dec_keys))

@@ -4,7 +4,6 @@ start speed, both directions, all three cases) computed by the PTU driver's shar
 (services/ptu_driver/profile.py), for sync_test to match in C++."""
 import json
 import random
-import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]

@@ -3,7 +3,6 @@
 0.5, noise off) from devsim through the real laser and PTU drivers, sync running it, logged by
 lcm-logger on LASER_SCAN|PTU_MOTION|PTU_STATE|ROBOT_POSE (the inputs sync needs to replay).
 Run inside tools/netns-run; re-run only to change the committed log."""
-import subprocess
 import sys
 import tempfile
 import time

@@ -15,7 +15,6 @@ Three pieces, all in milliseconds:
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import numpy as np

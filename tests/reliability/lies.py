@@ -58,7 +58,6 @@ class Liar:
         """An instance whose counts agree with its arrays and whose values lie."""
         m = cls()
         counts: dict[str, int] = {}
-        dims_of = dict(zip(cls.__slots__, cls.__dimensions__))
         # the names used as a dimension are counts: choose them first
         count_names = {d for dims in cls.__dimensions__ if dims for d in dims if isinstance(d, str)}
         for name in count_names:
@@ -201,7 +200,6 @@ def semantic(cls, k: int):
                              sweep_request_t, sweep_status_t)
     nan, inf = float("nan"), float("inf")
     now = 1_700_000_000_000_000
-    name = cls.__name__
     if cls is laser_scan_t:
         lies = [dict(), dict(scan_period_s=0.0), dict(scan_period_s=nan), dict(cluster=0), dict(cluster=-3),
                 dict(first_step=700, last_step=44), dict(scan_start_utime=now - 10**12),   # far in the past
@@ -319,8 +317,8 @@ def semantic(cls, k: int):
     if cls is mls_request_t:
         lies = [dict(kind=1, region=(nan, 0, 1, 1)), dict(kind=1, region=(-1e9, -1e9, 1e9, 1e9)),
                 dict(kind=1, region=(5, 5, -5, -5)), dict(kind=4, z=nan), dict(kind=4, z=1.0, tol=1e9),
-                dict(kind=5, seg=(0, 0, 1e9, 1e9)), dict(kind=5, seg=(nan, 0, 1, 1)), dict(kind=6, region=(-1e7, -1e7, 1e7, 1e7)),
-                dict(kind=3), dict(kind=-7), dict(kind=2)]
+                dict(kind=5, seg=(0, 0, 1e9, 1e9)), dict(kind=5, seg=(nan, 0, 1, 1)),
+                dict(kind=6, region=(-1e7, -1e7, 1e7, 1e7)), dict(kind=3), dict(kind=-7), dict(kind=2)]
         if k >= len(lies):
             return None
         d = lies[k]

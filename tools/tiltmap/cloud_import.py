@@ -358,7 +358,8 @@ def choose_floor(planes: list[PlaneFit], sample: np.ndarray, origins: np.ndarray
                 reason = (f"the sensor is {h:.2f} m from it, not {FLOOR_SENSOR_HEIGHT_M[0]}–"
                           f"{FLOOR_SENSOR_HEIGHT_M[1]} m above a floor")
             elif below > FLOOR_MAX_BELOW:
-                reason = f"{below * 100:.0f} % of the cloud is below it (a floor has at most {FLOOR_MAX_BELOW * 100:.0f} %)"
+                reason = (f"{below * 100:.0f} % of the cloud is below it "
+                          f"(a floor has at most {FLOOR_MAX_BELOW * 100:.0f} %)")
         cands.append(FloorCandidate(p, h, below, score, reason))
     ok = sorted((c for c in cands if not c.reason), key=lambda c: (-c.score, c.plane.index))
     rule = f"the largest plane within 30° of {up_from}" if up is not None else "the plane that best explains a floor"
@@ -444,7 +445,8 @@ def prepare_cloud(name: str, points: np.ndarray, file_origin: np.ndarray | None,
     if len(pts):
         extent = float((pts.max(axis=0) - pts.min(axis=0)).max())
         if extent > MAX_EXTENT_M:
-            others = ", ".join(f"--units {u} gives {extent * UNITS[u] / scale:.0f} m" for u in ("cm", "mm") if u != units)
+            others = ", ".join(f"--units {u} gives {extent * UNITS[u] / scale:.0f} m"
+                               for u in ("cm", "mm") if u != units)
             raise ValueError(f"{source or name}: the cloud is {extent:.0f} m across read in {units}: more than "
                              f"{MAX_EXTENT_M / 1000:.0f} km, so it is not in {units}; say its units with --units "
                              f"({others}), or drop far points with --max-range")

@@ -1,6 +1,5 @@
 """Where things are: the repository, the build tree, the LCM install.  `python -m tiltmap.paths KEY`
 prints one of them for the Makefile and shell tools."""
-import os
 import sys
 from pathlib import Path
 

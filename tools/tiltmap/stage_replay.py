@@ -564,7 +564,8 @@ def ray_consistency(argv: list[str], log: Path) -> tuple[float | None, str]:
     """mls.ray_consistency of the map the map server's offline --replay builds from the log's
     POINTS with this command line's parameters; (None, why) for a program that is not the map server."""
     if not argv or not Path(argv[0]).name.startswith("tiltmap-mls-map"):
-        return None, f"not computed: {Path(argv[0]).name if argv else '?'} is not tiltmap-mls-map (only its --replay judges a map)"
+        return None, (f"not computed: {Path(argv[0]).name if argv else '?'} is not tiltmap-mls-map "
+                      "(only its --replay judges a map)")
     try:
         r = subprocess.run(list(argv) + ["--replay", str(log), "--holdout", "1"], capture_output=True,
                            text=True, timeout=300)
@@ -916,9 +917,10 @@ def replay_stage(log: Path, stage: str, out: Path, overrides: list[str] = (), sp
     fed.pop("_points", None)
     comparison, lines = compare(stage, before_msg, after_final, out, points_log, argv_before, list(spec.argv),
                                 points_log)
-    report = {"stage": stage, "mode": "replay", "log": str(log), "command": list(spec.argv), "overrides": list(overrides),
-              "fast": fast, "speed": speed, "fed": fed, "variables": variables, "variables_from": source,
-              "stage_counters": counters, "per_snapshot": per_snapshot, "context": context, "comparison": comparison}
+    report = {"stage": stage, "mode": "replay", "log": str(log), "command": list(spec.argv),
+              "overrides": list(overrides), "fast": fast, "speed": speed, "fed": fed, "variables": variables,
+              "variables_from": source, "stage_counters": counters, "per_snapshot": per_snapshot, "context": context,
+              "comparison": comparison}
     print(write_report(out, stage, report, lines), end="")
     return 0
 

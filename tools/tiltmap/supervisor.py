@@ -580,7 +580,8 @@ class Supervisor:
         if len(run.failures) > spec.max_restarts:
             run.state = "failed"
             run.give_up_reason = (
-                f"gave up on {spec.name}: {len(run.failures)} failure{'s' if len(run.failures) != 1 else ''} within {spec.restart_window_s:g} s "
+                f"gave up on {spec.name}: {len(run.failures)} failure{'s' if len(run.failures) != 1 else ''} "
+                f"within {spec.restart_window_s:g} s "
                 f"(max_restarts = {spec.max_restarts}), last: {what}; see {run.log_path}"
                 + (f"; {early}" if early else ""))
             self._say("GIVING UP: " + run.give_up_reason, level="error")

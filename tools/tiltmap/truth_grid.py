@@ -186,11 +186,15 @@ def synthetic_mls(scans: list[dict], geom: GridGeometry, obs: SweepObservation |
         seg = pts[a:b]
         span = float(seg[-1, 2] - seg[0, 2])
         vertical = span > 0.02
-        ci.append(int(ix[a])); cj.append(int(iy[a]))
-        bx.append(float(seg[:, 0].mean())); by.append(float(seg[:, 1].mean()))
+        ci.append(int(ix[a]))
+        cj.append(int(iy[a]))
+        bx.append(float(seg[:, 0].mean()))
+        by.append(float(seg[:, 1].mean()))
         bz.append(float(seg[-1, 2]) if vertical else float(seg[:, 2].mean()))
-        bv.append(float(var[a:b].mean())); bh.append(span if vertical else 0.0)
-        bn.append(int(b - a)); bk.append(1 if vertical else 0)
+        bv.append(float(var[a:b].mean()))
+        bh.append(span if vertical else 0.0)
+        bn.append(int(b - a))
+        bk.append(1 if vertical else 0)
         bf.append(0 if vertical else 1)
     m.nblocks = len(ci)
     m.cell_i, m.cell_j, m.x, m.y, m.z = ci, cj, bx, by, bz
@@ -208,8 +212,8 @@ def synthetic_mls(scans: list[dict], geom: GridGeometry, obs: SweepObservation |
 # ------------------------------------------------------------------ helpers for tests and tools
 def geometry_of(body) -> GridGeometry:
     """The grid of an mls_block_list_t's region (the projection's grid)."""
-    return GridGeometry(body.origin_x_m + body.min_i * body.cell_size_m, body.origin_y_m + body.min_j * body.cell_size_m,
-                        body.cell_size_m, body.ni, body.nj)
+    return GridGeometry(body.origin_x_m + body.min_i * body.cell_size_m,
+                        body.origin_y_m + body.min_j * body.cell_size_m, body.cell_size_m, body.ni, body.nj)
 
 
 def observation_of(body) -> SweepObservation:

@@ -83,8 +83,10 @@ def send_load(url: str, path: str | Path, timeout_s: float = 10.0) -> mls_snapsh
     snap.utime = time.time_ns() // 1000
     lc = lcm.LCM(url)
     got: dict = {}
-    lc.subscribe("MLS_SNAPSHOT", lambda _c, d: got.setdefault("snap", m) if (m := mls_snapshot_t.decode(d)).request_id == rid else None)
-    lc.subscribe("ERRORS", lambda _c, d: got.setdefault("err", e) if (e := error_t.decode(d)).request_id == rid else None)
+    lc.subscribe("MLS_SNAPSHOT",
+                 lambda _c, d: got.setdefault("snap", m) if (m := mls_snapshot_t.decode(d)).request_id == rid else None)
+    lc.subscribe("ERRORS",
+                 lambda _c, d: got.setdefault("err", e) if (e := error_t.decode(d)).request_id == rid else None)
     lc.publish("MLS_LOAD", snap.encode())
     deadline = time.monotonic() + timeout_s
     while "snap" not in got and "err" not in got:

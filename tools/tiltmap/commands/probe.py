@@ -10,11 +10,11 @@ from pathlib import Path
 def register(sub) -> None:
     p = sub.add_parser("probe", help="find the URG-04LX and the PTU-46 on the serial ports (moves nothing)",
                        description="Lists the serial ports (/dev/serial/by-id/*, /dev/tiltmap-*, /dev/ttyACM*, "
-                                   "/dev/ttyUSB*, and every --port), asks each one the devices' identity and settings with "
-                                   "queries only (nothing moves, no setting changes) and prints what answered: "
-                                   "the URG's model, serial, firmware, range and steps; the PTU's version, "
-                                   "resolution, limits and speeds; or that a port is silent, in use, or answers "
-                                   "as neither. Exit 0 when both devices were found, 1 otherwise.",
+                                   "/dev/ttyUSB*, and every --port), asks each one the devices' identity and "
+                                   "settings with queries only (nothing moves, no setting changes) and prints "
+                                   "what answered: the URG's model, serial, firmware, range and steps; the PTU's "
+                                   "version, resolution, limits and speeds; or that a port is silent, in use, or "
+                                   "answers as neither. Exit 0 when both devices were found, 1 otherwise.",
                        epilog="Then: ./tiltmap probe --write hw.toml && ./tiltmap run --hardware --config hw.toml "
                               "--out out/room (README.md, On the real devices).")
     p.add_argument("--port", action="append", default=[], metavar="PATH",
@@ -24,7 +24,8 @@ def register(sub) -> None:
                    help="write a service file (tools/services.hardware.toml with the ports found, by their "
                         "stable names when they have them) for tiltmap run --hardware --config FILE / tools/supervise")
     p.add_argument("--json", action="store_true", help="print the findings as JSON instead of text")
-    p.add_argument("--laser-baud", type=int, default=None, metavar="N", help="URG bit rate (RS-232 only; default 115200)")
+    p.add_argument("--laser-baud", type=int, default=None, metavar="N",
+                   help="URG bit rate (RS-232 only; default 115200)")
     p.add_argument("--ptu-baud", type=int, default=None, metavar="N", help="PTU bit rate (default 9600)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="seconds a device has to answer one command (default 0.3 URG, 0.5 PTU)")

@@ -35,7 +35,8 @@ def _blocks(body):
 def _observed(body):
     shape = (body.nj, body.ni)
     if body.ncells == body.ni * body.nj and body.ncells:
-        return (np.asarray(body.observed_z_min, float).reshape(shape), np.asarray(body.observed_z_max, float).reshape(shape))
+        return (np.asarray(body.observed_z_min, float).reshape(shape),
+                np.asarray(body.observed_z_max, float).reshape(shape))
     return np.full(shape, np.nan), np.full(shape, np.nan)
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltmap.config import Config, add_config_arguments, config_from_args
+from tiltmap.config import add_config_arguments, config_from_args
 from tiltmap.scene import Scene, SceneError
 from tiltmap_lcm import pose2d_t, sim_scan_truth_t
 

@@ -1,9 +1,9 @@
 """The PTU-46 emulator: the Directed Perception ASCII command set on a pseudo-terminal
-(the maker's command reference, and what MRPT's CPtuDPerception expects of it): echo of every character as it arrives, terse/verbose
-feedback, limits with their `!` errors, immediate/slaved execution, await, halt, reset, and
-each axis moved by devsim's own stepper physics (stepper.py: a controller stepped at a fine
-tick, independent of the driver's closed-form model of a move), with an optional latency and
-jitter between a command and the instant the controller acts on it."""
+(the maker's command reference, and what MRPT's CPtuDPerception expects of it): echo of every
+character as it arrives, terse/verbose feedback, limits with their `!` errors, immediate/slaved
+execution, await, halt, reset, and each axis moved by devsim's own stepper physics (stepper.py: a
+controller stepped at a fine tick, independent of the driver's closed-form model of a move), with
+an optional latency and jitter between a command and the instant the controller acts on it."""
 from __future__ import annotations
 
 import math
