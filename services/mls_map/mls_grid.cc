@@ -719,13 +719,13 @@ bool MlsGrid::traversable(int64_t i, int64_t j, const Block& b) const {
   return n >= opt_.traversable_neighbours;
 }
 
-int MlsGrid::ray_check(const Beam& beam) const {
+MlsGrid::RayCheck MlsGrid::ray_check(const Beam& beam) const {
   const float* o = beam.origin;
   const float* p = beam.point;
   const double dx = static_cast<double>(p[0]) - o[0], dy = static_cast<double>(p[1]) - o[1],
                dz = static_cast<double>(p[2]) - o[2];
   const double len = std::sqrt(dx * dx + dy * dy + dz * dz);
-  if (!(len > 0) || !std::isfinite(len)) return 3;
+  if (!(len > 0) || !std::isfinite(len)) return RayCheck::kDegenerate;
   const double back = len > opt_.boundary_epsilon_m ? 1.0 - opt_.boundary_epsilon_m / len : 1.0;
   const double fox = (o[0] - opt_.origin_x_m) * inv_cell_, foy = (o[1] - opt_.origin_y_m) * inv_cell_;
   const double fpx = fox + back * dx * inv_cell_, fpy = foy + back * dy * inv_cell_;
@@ -761,7 +761,7 @@ int MlsGrid::ray_check(const Beam& beam) const {
     }
     return true;
   });
-  return !free_ok ? 2 : !end_ok ? 1 : 0;
+  return !free_ok ? RayCheck::kTraversedOccupied : !end_ok ? RayCheck::kEndMissing : RayCheck::kConsistent;
 }
 
 }  // namespace tiltmap::mls

@@ -22,7 +22,9 @@ constexpr int32_t kNone = -1;
 
 enum Kind : uint8_t { kHorizontal = 0, kVertical = 1 };
 
-// One block: what the beams hit above a cell.  32 bytes.
+// One block: what the beams hit above a cell, as the map holds it (32 bytes).  Not the same type
+// as planes::Block (services/planes/plane_detector.h), which is one row of a snapshot's block list:
+// there z is the top of a vertical block (export_z() here) and its span is given as a height.
 struct Block {
   float x, y, z;       // Kalman-filtered mean of the hits (m)
   float variance;      // of the mean height (m²): Kalman over the hits' z variances
@@ -162,10 +164,14 @@ class MlsGrid {
   void merge(const MlsGrid& other);
 
   // The ray-consistency measure of one beam against the current map.
-  bool ray_consistent(const Beam& beam) const { return ray_check(beam) == 0; }
-  // 0 consistent, 1 no block at the hit in the end cell, 2 a traversed cell occupied in the
-  // beam's band, 3 a degenerate beam.
-  int ray_check(const Beam& beam) const;
+  enum class RayCheck : int {
+    kConsistent = 0,         // a block at the hit in the end cell, nothing in the beam's way
+    kEndMissing = 1,         // no block at the hit in the end cell
+    kTraversedOccupied = 2,  // a cell the beam crossed is occupied in the beam's band
+    kDegenerate = 3,         // a beam of no length, or not finite
+  };
+  bool ray_consistent(const Beam& beam) const { return ray_check(beam) == RayCheck::kConsistent; }
+  RayCheck ray_check(const Beam& beam) const;
 
   static int16_t to_mm_lo(double z);
   static int16_t to_mm_hi(double z);

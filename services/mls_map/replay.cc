@@ -38,7 +38,7 @@ double consistency(const MlsGrid& grid, const std::vector<Scan>& scans, int hold
     if (held_out_only && !held_out(scans[s], s, holdout, by_sweep)) continue;
     for (const Beam& b : scans[s].beams) {
       ++n;
-      const int r = grid.ray_check(b);
+      const int r = static_cast<int>(grid.ray_check(b));  // indexes why[] by MlsGrid::RayCheck
       ok += r == 0;
       if (r && std::getenv("MLS_WHY_FILE") && !held_out_only) {
         static FILE* f = std::fopen(std::getenv("MLS_WHY_FILE"), "w");

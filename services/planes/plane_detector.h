@@ -13,7 +13,9 @@
 
 namespace tiltmap::planes {
 
-// One MLS block as the snapshot gives it (mls_block_list_t columns, metres).
+// One MLS block as the snapshot gives it (mls_block_list_t columns, metres).  Not mls::Block (the
+// map server's own record, services/mls_map/mls_grid.h, which keeps a vertical block's mean z and
+// its bottom and top): here z is what the block list carries, the top of a vertical block.
 struct Block {
   int32_t i = 0, j = 0;       // cell
   float x = 0, y = 0, z = 0;  // mean x, y; z = mean (horizontal) or top (vertical)
