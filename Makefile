@@ -106,7 +106,7 @@ test: setup sanitize nosimd
 FAST_TESTS := test_cli_conventions test_devsim_ptu test_devsim_urg test_devsim_world test_export_formats \
 	test_fuzz_drivers test_fuzz_parsers test_judge test_laser_scip test_lcm_roundtrip test_planes_accuracy \
 	test_png test_ptu_physics test_ptu_protocol test_scene test_spy_types test_standalone test_stopflag \
-	test_supervisor_config test_sync_common test_sync_points_npz test_viewer_protocol
+	test_one_codec_per_format test_supervisor_config test_sync_common test_sync_points_npz test_viewer_protocol
 test-fast: setup
 	@t0=$$(date +%s); (cd $(BUILD)/cmake && ctest --output-on-failure -j $(JOBS)) && \
 	  tools/netns-run $(PY) -m pytest -q -n $${TILTMAP_TEST_WORKERS:-4} $(FAST_TESTS:%=tests/%.py) $(PYTEST_ARGS); \

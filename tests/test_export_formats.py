@@ -154,7 +154,7 @@ def test_blocks_ply_is_a_box_per_block_coloured_by_kind(run):
     assert faces.shape == (12 * n, 3) and faces.min() == 0 and faces.max() == 8 * n - 1
     xyz = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64).reshape(n, 8, 3)
     colour = np.stack([v["red"], v["green"], v["blue"]], axis=1).reshape(n, 8, 3)
-    vertical = rows["kind"] == "v"
+    vertical = rows["kind"] == 1         # mls_io.read_blocks_csv: 1 vertical ("v" in the file)
     assert vertical.any() and (~vertical).any()
     # the colours of map.png
     assert np.all(colour[vertical] == render.RED) and np.all(colour[~vertical] == render.BLUE)

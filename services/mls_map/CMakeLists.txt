@@ -3,8 +3,13 @@ add_library(mls_grid STATIC mls_grid.cc)
 target_link_libraries(mls_grid PRIVATE tiltmap_simd)
 target_include_directories(mls_grid PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 
-add_library(mls_io STATIC block_list.cc checkpoint.cc)
-target_link_libraries(mls_io PUBLIC mls_grid tiltmap_common ZLIB::ZLIB)
+# The checkpoint file's one C++ codec, a library of its own: the planes stage reads checkpoints too.
+add_library(mls_checkpoint STATIC checkpoint.cc)
+target_include_directories(mls_checkpoint PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(mls_checkpoint PUBLIC tiltmap_common ZLIB::ZLIB)
+
+add_library(mls_io STATIC block_list.cc)
+target_link_libraries(mls_io PUBLIC mls_grid mls_checkpoint tiltmap_common ZLIB::ZLIB)
 
 add_executable(tiltmap-mls-map mls_map_main.cc map_server.cc replay.cc)
 target_link_libraries(tiltmap-mls-map PRIVATE mls_io tiltmap_common)

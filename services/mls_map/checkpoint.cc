@@ -34,6 +34,10 @@ T get(const uint8_t* p) {
 
 }  // namespace
 
+bool looks_like_checkpoint(const uint8_t* data, size_t n) {
+  return n >= sizeof(kMagic) && std::memcmp(data, kMagic, sizeof(kMagic)) == 0;
+}
+
 std::vector<uint8_t> encode_checkpoint(const tiltmap_lcm::mls_block_list_t& body, const CheckpointMeta& meta) {
   const int size = body.getEncodedSize();
   std::vector<uint8_t> raw(static_cast<size_t>(size));

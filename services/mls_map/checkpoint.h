@@ -36,6 +36,8 @@ constexpr uint32_t kCheckpointVersion = 1;
 constexpr size_t kCheckpointHeaderBytes = 48;
 
 std::vector<uint8_t> encode_checkpoint(const tiltmap_lcm::mls_block_list_t& body, const CheckpointMeta& meta);
+// Whether the bytes start with a checkpoint's magic (what a reader of several file kinds asks).
+bool looks_like_checkpoint(const uint8_t* data, size_t n);
 // Throws CheckpointError naming what is wrong (magic, version, truncated, CRC, body).
 tiltmap_lcm::mls_block_list_t decode_checkpoint(const uint8_t* data, size_t n, CheckpointMeta& meta);
 

@@ -12,7 +12,7 @@ target_link_libraries(tiltmap_planes PUBLIC Eigen3::Eigen PRIVATE tiltmap_simd)
 
 add_library(tiltmap_planes_io STATIC planes_io.cc)
 target_include_directories(tiltmap_planes_io PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(tiltmap_planes_io PUBLIC tiltmap_planes tiltmap_common)
+target_link_libraries(tiltmap_planes_io PUBLIC tiltmap_planes tiltmap_common PRIVATE mls_checkpoint)
 
 add_executable(tiltmap-planes planes_main.cc)
 target_link_libraries(tiltmap-planes PRIVATE tiltmap_planes_io Threads::Threads)

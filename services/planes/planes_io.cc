@@ -9,6 +9,7 @@
 #include <lcm/lcm-cpp.hpp>
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 
+#include "checkpoint.h"
 #include "tiltmap/snapshot.h"
 #include "tiltmap/zlib_codec.h"
 
@@ -182,23 +183,17 @@ MapInput read_map_file(const std::string& path, const std::string& channel, int 
     out.source = "log";
     return out;
   }
-  // An mls_map checkpoint (services/mls_map/checkpoint.h): "TMLSCKPT", version, header bytes,
-  // payload bytes, ..., then zlib(mls_block_list_t).
-  if (raw.size() >= 48 && std::string(raw.begin(), raw.begin() + 8) == "TMLSCKPT") {
-    auto u32 = [&](size_t at) { return uint32_t(raw[at]) | uint32_t(raw[at + 1]) << 8 | uint32_t(raw[at + 2]) << 16 | uint32_t(raw[at + 3]) << 24; };
-    uint64_t header = u32(12), payload = uint64_t(u32(16)) | uint64_t(u32(20)) << 32;
-    if (header < 48 || header > raw.size() || payload > raw.size() - header)
-      throw InputError(path + ": checkpoint header disagrees with the file size");
+  // An mls_map checkpoint, read by its one codec (services/mls_map/checkpoint.h: magic, version,
+  // sizes and CRC checked).
+  if (mls::looks_like_checkpoint(raw.data(), raw.size())) {
     try {
-      std::vector<uint8_t> inflated = zlib_decompress(raw.data() + header, size_t(payload), kMaxSnapshotBodyBytes);
-      if (decode_body(inflated, out.body)) {
-        out.source = "checkpoint";
-        return out;
-      }
+      mls::CheckpointMeta meta;
+      out.body = mls::decode_checkpoint(raw.data(), raw.size(), meta);
+      out.source = "checkpoint";
+      return out;
     } catch (const std::exception& e) {
-      throw InputError(path + ": checkpoint payload: " + e.what());
+      throw InputError(path + ": checkpoint: " + e.what());
     }
-    throw InputError(path + ": checkpoint payload is not an mls_block_list_t");
   }
   if (raw.size() >= 6 && std::string(raw.begin(), raw.begin() + 6) == "i,j,x,") {
     out.body = read_csv(path, 0.05);

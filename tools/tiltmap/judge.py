@@ -46,9 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import paths
+from . import mls_io, paths
 from . import truth_grid as tg
-from .nav_io import FREE, NEGATIVE, OBSTACLE, UNKNOWN
+from .nav_io import FREE, NEGATIVE, OBSTACLE, UNKNOWN, read_nav_files
 from .rooms import separated
 from .scene import MAX_RANGE_M, MIN_RANGE_M, STEPS_PER_REV, Scene, sigma_of_range
 
@@ -82,21 +82,6 @@ class Run:
     log: Path
 
 
-def read_blocks_csv(path: Path) -> dict:
-    """blocks.csv (DESIGN §8) as numpy columns, with `bottom` = z - height (a horizontal block's is
-    its z)."""
-    data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="ascii")
-    data = np.atleast_1d(data)
-    out = {k: np.asarray(data[k], dtype=float) for k in ("x", "y", "z", "variance", "height")}
-    out["i"] = np.asarray(data["i"], dtype=np.int64)
-    out["j"] = np.asarray(data["j"], dtype=np.int64)
-    out["hits"] = np.asarray(data["hits"], dtype=np.int64)
-    out["kind"] = (np.asarray(data["kind"]) == "v").astype(np.int8)
-    out["plane"] = np.asarray(data["plane"], dtype=np.int64)
-    out["bottom"] = out["z"] - out["height"]
-    return out
-
-
 def mls_geometry(log: Path) -> tuple[float, tuple[float, float]]:
     """(cell size, grid origin) of the map, from the last MLS_SNAPSHOT in the run's log (they are
     the same in every snapshot of a run)."""
@@ -113,16 +98,6 @@ def mls_geometry(log: Path) -> tuple[float, tuple[float, float]]:
     return float(body.cell_size_m), (float(body.origin_x_m), float(body.origin_y_m))
 
 
-def read_grid(out: Path) -> dict:
-    from .nav_io import read_nav_files
-    g = read_nav_files(out)
-    comment = next(line for line in (out / "nav_grid.yaml").read_text().splitlines() if "robot_size" in line)
-    words = comment.replace(",", " ").split()
-    g["robot_size"] = float(words[words.index("robot_size") + 1])
-    g["step_height"] = float(words[words.index("step_height") + 1])
-    return g
-
-
 def load_run(out: str | Path, scene: Scene | str | Path | None = None) -> Run:
     """A run's output folder; the scene defaults to the one its summary.json names."""
     out = Path(out)
@@ -133,8 +108,8 @@ def load_run(out: str | Path, scene: Scene | str | Path | None = None) -> Run:
         scene = Scene.load(scene)
     pts = dict(np.load(out / "points.npz"))
     cs, origin = mls_geometry(out / "bus.lcmlog")
-    return Run(out, scene, pts, read_blocks_csv(out / "blocks.csv"), cs, origin,
-               json.loads((out / "planes.json").read_text()), read_grid(out),
+    return Run(out, scene, pts, mls_io.read_blocks_csv(out / "blocks.csv"), cs, origin,
+               json.loads((out / "planes.json").read_text()), read_nav_files(out),
                float(summary["parameters"].get("noise_scale", 1.0)), out / "bus.lcmlog")
 
 

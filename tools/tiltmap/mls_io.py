@@ -79,10 +79,34 @@ def write_blocks_csv(body: mls_block_list_t, path: str | Path, plane_of_block=No
     return n
 
 
+BLOCKS_CSV_COLUMNS = ("i", "j", "x", "y", "z", "variance", "height", "hits", "kind", "plane")
+
+
+class BlocksCsvError(ValueError):
+    pass
+
+
 def read_blocks_csv(path: str | Path) -> dict[str, np.ndarray]:
-    data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="ascii")
-    data = np.atleast_1d(data)
-    return {name: data[name] for name in data.dtype.names}
+    """blocks.csv (docs/design.md §8), the project's one reader of it, as typed numpy columns: i, j,
+    hits, plane (int64, plane -1: none), x, y, z, variance, height (float64; z is the top of a
+    vertical block), kind (int8: 1 vertical, 0 horizontal), and bottom = z - height (a horizontal
+    block's is its z).  BlocksCsvError names what is missing."""
+    path = Path(path)
+    with open(path, encoding="ascii") as f:
+        header = f.readline().strip().split(",")
+    missing = [c for c in BLOCKS_CSV_COLUMNS if c not in header]
+    if missing:
+        raise BlocksCsvError(f"{path}: blocks.csv without the columns {missing} (its header: {header})")
+    data = np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="ascii"))
+    if data.size == 0 or data.dtype.names is None:
+        data = np.zeros(0, dtype=[(c, "f8") for c in BLOCKS_CSV_COLUMNS[:8]] + [("kind", "U1"), ("plane", "i8")])
+    out = {k: np.asarray(data[k], dtype=np.float64) for k in ("x", "y", "z", "variance", "height")}
+    for k in ("i", "j", "hits", "plane"):
+        out[k] = np.asarray(data[k], dtype=np.int64)
+    kind = np.char.strip(np.asarray(data["kind"]).astype(str))
+    out["kind"] = np.isin(kind, ("v", "1")).astype(np.int8)
+    out["bottom"] = out["z"] - out["height"]
+    return out
 
 
 # ----------------------------------------------------------------------------- checkpoints

@@ -163,14 +163,21 @@ def write_nav_files(grid: NavGrid, out_dir: str | Path) -> dict[str, Path]:
 
 
 def read_nav_files(out_dir: str | Path) -> dict:
-    """The map-server files back: classes[iy, ix] (y up), resolution, origin."""
+    """The map-server files back (the project's one reader of them): classes[iy, ix] (y up),
+    occupancy_pgm, resolution, origin, and robot_size and step_height (m) from the tiltmap line of
+    nav_grid.yaml (None in a file without it)."""
     out = Path(out_dir)
-    meta = {}
+    meta, robot = {}, {"robot_size": None, "step_height": None}
     for line in (out / "nav_grid.yaml").read_text().splitlines():
-        if ":" in line and not line.startswith("#"):
+        if line.startswith("# tiltmap:"):
+            words = line.replace(",", " ").split()
+            for key in robot:
+                if key in words:
+                    robot[key] = float(words[words.index(key) + 1])
+        elif ":" in line and not line.startswith("#"):
             k, v = line.split(":", 1)
             meta[k.strip()] = v.strip()
     origin = [float(v) for v in meta["origin"].strip("[]").split(",")]
     return {"classes": read_pgm(out / "nav_classes.pgm")[::-1].astype(np.int8),
             "occupancy_pgm": read_pgm(out / "nav_grid.pgm")[::-1], "resolution": float(meta["resolution"]),
-            "origin": origin}
+            "origin": origin, **robot}

@@ -9,7 +9,6 @@ Faces are shaded by orientation (top brightest) and edged with a darker line so 
 """
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,18 +68,13 @@ class BlockColumns:
     @classmethod
     def from_csv(cls, path: str | Path, cell_size: float | None = None) -> "BlockColumns":
         """blocks.csv of docs/design.md §8: i,j,x,y,z,variance,height,hits,kind,plane."""
-        rows = list(csv.DictReader(Path(path).open()))
-        need = {"i", "j", "x", "y", "z", "height", "kind"}
-        if rows and not need <= set(rows[0]):
-            raise RenderError(f"{path}: blocks.csv needs the columns {sorted(need)}")
-        i = np.array([int(r["i"]) for r in rows], np.int64)
-        j = np.array([int(r["j"]) for r in rows], np.int64)
-        x = np.array([float(r["x"]) for r in rows])
-        y = np.array([float(r["y"]) for r in rows])
-        z = np.array([float(r["z"]) for r in rows])
-        h = np.array([float(r["height"]) for r in rows])
-        kind = np.array([1 if r["kind"].strip() in ("v", "1") else 0 for r in rows], np.int8)
-        plane = np.array([int(r.get("plane") or -1) for r in rows], np.int64)
+        from .mls_io import BlocksCsvError, read_blocks_csv
+        try:
+            c = read_blocks_csv(path)
+        except (BlocksCsvError, ValueError) as e:
+            raise RenderError(str(e)) from e
+        i, j, x, y, z, h, kind, plane = (c[k] for k in ("i", "j", "x", "y", "z", "height", "kind", "plane"))
+        rows = i       # how many blocks
         if cell_size is None:
             # Neighbouring cells' means differ by about a cell: the spread of x − i·cs is least
             # at the right cell size; design.md's default first.

@@ -19,7 +19,6 @@ import struct
 import sys
 import threading
 import time
-import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
@@ -160,17 +159,9 @@ class Translator:
         return "planes", pack_binary(header, {"inlier_block": flat})
 
     def _grid(self, m, t_us):
-        n = m.width * m.height
-        if m.width <= 0 or m.height <= 0 or n > 16 << 20:
-            raise ValueError(f"nav grid: bad size {m.width} x {m.height}")
-        raw = bytes(m.classes)
-        if m.encoding == 1:
-            try:
-                raw = zlib.decompressobj().decompress(raw, n + 1)
-            except zlib.error as e:
-                raise ValueError(f"nav grid: classes: {e}") from e
-        if len(raw) != n:
-            raise ValueError(f"nav grid: {len(raw)} class bytes for {m.width} x {m.height} cells")
+        from .nav_io import decode_nav_grid     # the one nav grid codec (raises NavGridError, a ValueError)
+        grid = decode_nav_grid(m)
+        raw = grid.classes.tobytes()             # row-major from (x_min, y_min), as the message has it
         header = {"type": "grid", "t": t_us, "snapshot_seq": m.snapshot_seq, "width": m.width,
                   "height": m.height, "resolution": m.resolution_m, "x_min": m.x_min_m, "y_min": m.y_min_m,
                   "robot_size": m.robot_size_m, "counts": list(m.counts)}

@@ -10,8 +10,9 @@ import sys
 import zlib
 from pathlib import Path
 
+from .. import mls_io
+
 LCM_LOG_MAGIC = bytes.fromhex("EDA1DA01")
-CHECKPOINT_MAGIC = b"TMLSCKPT"      # services/mls_map/checkpoint.h
 
 
 class InputError(ValueError):
@@ -64,7 +65,7 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
                 except SnapshotError:
                     continue
         return body, None, body
-    if data[:8] == CHECKPOINT_MAGIC:
+    if data[:8] == mls_io.MAGIC:
         body = read_checkpoint(path, data)
         return body, None, body
     # a snapshot file, or a bare block list (raw or zlib)
@@ -83,26 +84,12 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
 
 
 def read_checkpoint(path: Path, data: bytes):
-    """The map server's checkpoint file (format in services/mls_map/checkpoint.h): a 48-byte
-    little-endian header (magic, version 1, header bytes, payload bytes, CRC-32, raw bytes,
-    points, sweep id), then zlib(mls_block_list_t)."""
-    import struct
-
-    from tiltmap_lcm import mls_block_list_t
-    if len(data) < 48:
-        raise InputError(f"{path}: checkpoint truncated in its header")
-    version, header_bytes, payload_bytes, crc, raw_bytes = struct.unpack_from("<IIQII", data, 8)
-    if version != 1:
-        raise InputError(f"{path}: checkpoint version {version} (this reader knows 1)")
-    payload = data[header_bytes:header_bytes + payload_bytes]
-    if len(payload) != payload_bytes:
-        raise InputError(f"{path}: checkpoint truncated ({len(payload)} of {payload_bytes} payload bytes)")
-    if zlib.crc32(payload) & 0xFFFFFFFF != crc:
-        raise InputError(f"{path}: checkpoint CRC mismatch")
+    """The map server's checkpoint file, by the project's one checkpoint codec (tiltmap.mls_io)."""
+    from ..mls_io import CheckpointError, decode_checkpoint
     try:
-        return mls_block_list_t.decode(zlib.decompress(payload))
-    except Exception as e:  # noqa: BLE001 - any failure is a bad file
-        raise InputError(f"{path}: checkpoint body does not decode: {e}") from e
+        return decode_checkpoint(data)[0]
+    except CheckpointError as e:
+        raise InputError(f"{path}: checkpoint: {e}") from e
 
 
 def run(args) -> int:
