@@ -42,9 +42,8 @@ def start(bus, ckpt_dir: Path, *extra: str, name: str = "mls_map"):
                       "--set", "checkpoint_period_s=0", *extra], name)
 
 
-def heartbeat(listener, predicate=lambda c: True, timeout=10.0, after: float | None = None) -> dict:
-    """The counters of the newest mls_map heartbeat satisfying predicate (received after `after`,
-    a time.monotonic() value, when given)."""
+def heartbeat(listener, predicate=lambda c: True, timeout=10.0) -> dict:
+    """The counters of the newest mls_map heartbeat satisfying predicate, waited for."""
     deadline = time.monotonic() + timeout
     while True:
         with listener.cond:
