@@ -254,3 +254,20 @@ def test_render_command_on_a_checkpoint_and_a_snapshot_file(office, tmp_path):
     r = subprocess.run([str(REPO / "tiltmap"), "render", str(ck), "--out", str(tmp_path / "x")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "truncated" in r.stderr
+
+
+def test_a_bad_blocks_csv_is_a_clear_error(tmp_path):
+    """blocks.csv missing a column, or with a row that is not numbers: the one reader
+    (mls_io.read_blocks_csv) says what is wrong, and `tiltmap render` exits 2 with it, no traceback."""
+    header = "i,j,x,y,z,variance,height,hits,kind,plane"
+    cases = {"no_plane.csv": ("i,j,x,y,z,variance,height,hits,kind\n1,2,0.1,0.2,0.3,0.0001,0,3,h\n", "['plane']"),
+             "bad_row.csv": (f"{header}\n1,2,0.1,0.2,zero,0.0001,0,3,h,-1\n", "")}
+    for name, (text, says) in cases.items():
+        path = tmp_path / name
+        path.write_text(text)
+        with pytest.raises(RenderError) as e:
+            BlockColumns.from_csv(path)
+        assert says in str(e.value)
+        r = subprocess.run([str(REPO / "tiltmap"), "render", str(path), "--out", str(tmp_path / "out")],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and str(path) in r.stderr, r.stderr

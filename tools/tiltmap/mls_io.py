@@ -100,9 +100,12 @@ def read_blocks_csv(path: str | Path) -> dict[str, np.ndarray]:
     data = np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="ascii"))
     if data.size == 0 or data.dtype.names is None:
         data = np.zeros(0, dtype=[(c, "f8") for c in BLOCKS_CSV_COLUMNS[:8]] + [("kind", "U1"), ("plane", "i8")])
-    out = {k: np.asarray(data[k], dtype=np.float64) for k in ("x", "y", "z", "variance", "height")}
-    for k in ("i", "j", "hits", "plane"):
-        out[k] = np.asarray(data[k], dtype=np.int64)
+    try:
+        out = {k: np.asarray(data[k], dtype=np.float64) for k in ("x", "y", "z", "variance", "height")}
+        for k in ("i", "j", "hits", "plane"):
+            out[k] = np.asarray(data[k], dtype=np.int64)
+    except ValueError as e:        # a field that is not a number
+        raise BlocksCsvError(f"{path}: blocks.csv has a value that is not a number: {e}") from e
     kind = np.char.strip(np.asarray(data["kind"]).astype(str))
     out["kind"] = np.isin(kind, ("v", "1")).astype(np.int8)
     out["bottom"] = out["z"] - out["height"]

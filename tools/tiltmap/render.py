@@ -68,24 +68,24 @@ class BlockColumns:
     @classmethod
     def from_csv(cls, path: str | Path, cell_size: float | None = None) -> "BlockColumns":
         """blocks.csv of docs/design.md §8: i,j,x,y,z,variance,height,hits,kind,plane."""
-        from .mls_io import BlocksCsvError, read_blocks_csv
+        from .mls_io import read_blocks_csv
         try:
             c = read_blocks_csv(path)
-        except (BlocksCsvError, ValueError) as e:
+        except ValueError as e:      # mls_io.BlocksCsvError (missing columns) or a malformed row
             raise RenderError(str(e)) from e
         i, j, x, y, z, h, kind, plane = (c[k] for k in ("i", "j", "x", "y", "z", "height", "kind", "plane"))
-        rows = i       # how many blocks
+        n = len(i)
         if cell_size is None:
             # Neighbouring cells' means differ by about a cell: the spread of x − i·cs is least
             # at the right cell size; design.md's default first.
             cell_size = 0.05
-            if len(rows) > 1 and np.ptp(i) > 0:
+            if n > 1 and np.ptp(i) > 0:
                 for cs in (0.05, 0.025, 0.1, 0.02, 0.04, 0.2):
                     if np.ptp(x - (i + 0.5) * cs) < 2 * cs:
                         cell_size = cs
                         break
-        ox = float(np.median(x - (i + 0.5) * cell_size)) if len(rows) else 0.0
-        oy = float(np.median(y - (j + 0.5) * cell_size)) if len(rows) else 0.0
+        ox = float(np.median(x - (i + 0.5) * cell_size)) if n else 0.0
+        oy = float(np.median(y - (j + 0.5) * cell_size)) if n else 0.0
         ox = round(ox / cell_size) * cell_size
         oy = round(oy / cell_size) * cell_size
         return cls(cell_size, (ox, oy), i, j, x, y, z, h, kind, plane)

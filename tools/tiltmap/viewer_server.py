@@ -263,13 +263,12 @@ def allowed_origins(bind: str, port: int, extra=()) -> set[str]:
 
 class _HTTPServer(ThreadingHTTPServer):
     """socketserver prints a traceback for a request that raised (a page closed mid-answer);
-    here it is counted (request_errors) and logged once per kind of error."""
-    viewer: "ViewerServer | None" = None
+    here it is counted (request_errors) and logged once per kind of error.  ViewerServer sets
+    `viewer` right after making it, before it serves a request."""
+    viewer: "ViewerServer"
 
     def handle_error(self, request, client_address):
         err = sys.exc_info()[1]
-        if self.viewer is None:
-            return super().handle_error(request, client_address)
         self.viewer.count("request_errors")
         self.viewer.log_once(f"request_error:{type(err).__name__}",
                              f"a request from {client_address[0]} ended with {type(err).__name__}: {err} "

@@ -25,14 +25,17 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
     whose last snapshot's planes were not recorded: then the newest snapshot that has them)."""
     from tiltmap_lcm import mls_block_list_t, mls_snapshot_t, plane_list_t
 
-    from ..render import BlockColumns
+    from ..render import BlockColumns, RenderError
     from ..snapshot import SnapshotError, decode_snapshot
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     if path.suffix == ".csv":
-        blocks = BlockColumns.from_csv(path)
+        try:
+            blocks = BlockColumns.from_csv(path)
+        except RenderError as e:              # a blocks.csv that does not read: the user's input
+            raise InputError(str(e)) from e
         pj = path.with_name("planes.json")
         planes = json.loads(pj.read_text()) if pj.exists() else None
         return blocks, planes, blocks
@@ -85,10 +88,9 @@ def load_map(path: str | Path, snapshot_channel: str = "MLS_SNAPSHOT", planes_ch
 
 def read_checkpoint(path: Path, data: bytes):
     """The map server's checkpoint file, by the project's one checkpoint codec (tiltmap.mls_io)."""
-    from ..mls_io import CheckpointError, decode_checkpoint
     try:
-        return decode_checkpoint(data)[0]
-    except CheckpointError as e:
+        return mls_io.decode_checkpoint(data)[0]
+    except mls_io.CheckpointError as e:
         raise InputError(f"{path}: checkpoint: {e}") from e
 
 
