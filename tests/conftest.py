@@ -65,7 +65,8 @@ def pytest_configure(config):
 # ----------------------------------------------------------------------- longest files first
 # Under `--dist loadfile` a file runs on one worker; starting the longest ones first keeps a long
 # file from starting last and running alone at the end (measured with --durations, seconds).
-LONGEST_FIRST = ["test_soak.py", "test_random_rooms.py", "test_reliability_crashes.py", "test_laser_driver.py",
+LONGEST_FIRST = ["test_soak.py", "test_random_rooms.py", "test_reachability.py", "test_calibrate.py",
+                 "test_reliability_crashes.py", "test_laser_driver.py",
                  "test_stage_swap.py", "test_run_e2e.py", "test_ptu_driver.py", "test_sync_accuracy.py",
                  "test_import_real.py", "test_mls_accuracy.py", "test_stage_replay.py", "test_nav_mrpt.py",
                  "test_probe.py", "test_multihost.py", "test_viewer_browser.py", "test_projection_accuracy.py"]

@@ -39,7 +39,9 @@ def test_chokuyourg_reads_the_scene_within_noise(bus, tmp_path):
         assert len(ranges) == 682
         # MRPT's index i is step 44 + i (scans run right to left)
         ok = np.isfinite(truth) & (ranges > 0)
-        assert ok.sum() > 400
+        # the realistic world's error model (79 end beams never valid, 5.7 % dropouts) leaves about
+        # 390 of the office's beams at tilt 0 with a range
+        assert ok.sum() > 350
         z = (ranges[ok] - truth[ok]) / sigma_of_range(truth[ok])
         assert np.mean(np.abs(z) < 3) > 0.99 and abs(z.mean()) < 0.2
         assert np.all(ranges[~np.isfinite(truth)] == 0)                           # invalid there

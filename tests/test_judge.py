@@ -182,33 +182,33 @@ def grid_dict(classes: np.ndarray) -> dict:
 def test_grid_right_wrong_and_unknown(room):
     scene, hits = room
     obs = tg.observe([{"points": hits.point, "origins": hits.origin}], GEOM)
-    truth = tg.truth_classes(scene, GEOM, obs, 0.5, 0.1)
-    right = judge.judge_grid(scene, hits, grid_dict(truth), 0.0)["floor"]
+    truth = tg.reachable_truth(scene, GEOM, obs, 0.5, 0.1, noise_scale=0.0).classes
+    right = judge.judge_grid(scene, hits, grid_dict(truth), 0.0)
     for name in ("free", "obstacle", "negative"):
         s = right.scores[name]
-        assert s.truth >= 10 and s.precision == 1.0 and s.recall == 1.0, (name, s)
+        assert s.truth >= (5 if name == "obstacle" else 10) and s.precision == 1.0 and s.recall == 1.0, (name, s)
     assert right.excluded > 0                     # cells along the walls, box and pit edges left out
 
     # the pit called free: negative recall and free precision fall
     pit = tg.box_cells(scene, "pit_bottom", GEOM)
     wrong = truth.copy()
     wrong[pit & (truth == NEGATIVE)] = FREE
-    w = judge.judge_grid(scene, hits, grid_dict(wrong), 0.0)["floor"]
+    w = judge.judge_grid(scene, hits, grid_dict(wrong), 0.0)
     assert w.scores["negative"].recall == 0.0 and w.scores["free"].precision < 0.99
     # the box left out of the grid (free): obstacle recall 0
     box = tg.box_cells(scene, "box", GEOM)
     wrong = truth.copy()
     wrong[box & (truth == OBSTACLE)] = FREE
-    assert judge.judge_grid(scene, hits, grid_dict(wrong), 0.0)["floor"].scores["obstacle"].recall == 0.0
+    assert judge.judge_grid(scene, hits, grid_dict(wrong), 0.0).scores["obstacle"].recall == 0.0
 
     # a grid that says nothing: unknown where the truth is unknown does not count as agreement,
     # and every class's recall is 0
-    none = judge.judge_grid(scene, hits, grid_dict(np.zeros_like(truth)), 0.0)["floor"]
-    assert all(s.recall == 0.0 and s.predicted == 0 for s in none.scores.values())
+    none = judge.judge_grid(scene, hits, grid_dict(np.zeros_like(truth)), 0.0)
+    assert all(none.scores[c].recall == 0.0 and none.scores[c].predicted == 0 for c in ("free", "obstacle", "negative"))
     assert none.confusion[1:, 1:].sum() == 0 and none.confusion[0].sum() == 0
 
 
-def test_reachable_ground_climbs_a_ramp_not_a_high_step():
+def test_reachable_truth_climbs_a_ramp_not_a_high_step():
     t = math.radians(10)
     rise, run = 0.25, 0.25 / math.tan(t)
     thick = rise / math.cos(t) + 0.05
@@ -222,7 +222,7 @@ def test_reachable_ground_climbs_a_ramp_not_a_high_step():
              {"name": "low_step", "center": [0.5, 2.6, 0.03], "size": [0.6, 0.4, 0.06], "label": "obstacle"}]
     boxes = [{"name": "floor", "center": [2.0, 1.5, -0.05], "size": [4.0, 3.0, 0.1], "label": "floor"}, *extra]
     scene = Scene.from_dict({"robot": {"x": 0.3, "y": 1.5}, "mount": {"h0": 1.0}, "boxes": boxes})
-    ground = judge.reachable_ground(scene, GEOM, 0.5, 0.1)
+    ground = tg.reachable_physical(scene, GEOM, 0.5, 0.1).ground
     gx, gy = GEOM.centres()
 
     def at(x, y):

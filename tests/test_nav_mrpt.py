@@ -37,7 +37,9 @@ def pose(x, y, theta=0.0):
     return p
 
 
-def start(bus, body):
+def start(bus, body, robot_xy=None):
+    """projection2d and nav on the bus, the robot's pose (when given) and then the snapshot sent:
+    (listener, nav's process, the first NAV_GRID)."""
     listener = bus.listen({"NAV_GRID": nav_grid_t, "NAV_PATH": nav_path_t, "NAV_SIM_POSE": pose2d_t,
                            "NAV_CMD_VEL": pose2d_t, "HEARTBEAT": heartbeat_t})
     bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
@@ -46,6 +48,10 @@ def start(bus, body):
                      "--set", "nav.realtime_factor=0", "--set", f"nav.robot_radius={RADIUS * 1000:g}"], "nav")
     for name in ("projection2d", "nav"):
         listener.wait_for("HEARTBEAT", lambda m, n=name: m.name == n, timeout=15)
+    if robot_xy is not None:
+        bus.publish("ROBOT_POSE", pose(*robot_xy))
+        listener.wait_for("HEARTBEAT", lambda m: m.name == "projection2d" and counter(m, "poses_in") >= 1,
+                          timeout=5)
     env = mls_snapshot_t()
     env.utime, env.seq, env.request_id, env.sweep_id, env.points_inserted = 5_000_000, 1, 0, 0, 0
     bus.publish("MLS_SNAPSHOT", encode_snapshot(body, env))
@@ -142,3 +148,74 @@ def test_planner_and_reactive_navigator_on_the_grid(bus, office, tmp_path):
     back = nav_io.read_nav_files(tmp_path)
     assert np.array_equal(back["classes"], grid.classes)
     assert back["origin"][:2] == pytest.approx([GEOM.x_min, GEOM.y_min])
+
+
+# ---------------------------------------------------------------- a ramp, a pit, a desk: lab_ramp.json
+LAB_GEOM = tg.GridGeometry(-0.5, -0.5, 0.05, 170, 140)
+ON_PLATFORM = (6.0, 4.4)   # the platform (0.21 m up), reached by the ramp at y 4.0 .. 5.2
+IN_PIT, ON_DESK = (3.7, 1.0), (2.8, 5.5)   # the pit; the floor desk's top (0.75 m)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    scene = Scene.load(paths.SCENES / "lab_ramp.json")
+    _, obs, body = tg.sweep_map(scene, LAB_GEOM, pans_deg=(0.0, 90.0, 180.0, 270.0))
+    return scene, obs, body
+
+
+def counter(m, name):
+    return dict(zip(m.counter_names, m.counter_values)).get(name, 0)
+
+
+def test_plans_up_the_ramp_and_refuses_a_pit_or_a_desk(bus, lab):
+    """MRPT's planner on the grid as it is goes up the ramp to a goal on the platform (the
+    platform's other edges are drops or obstacles) and the reactive navigator drives there; a goal
+    in the pit, or on the desk's top for a 1.0 m robot, is refused with the reason; so is any goal
+    once the grid says the robot stands where no ground can be."""
+    scene, obs, body = lab
+    listener, nav, grid_msg = start(bus, body, robot_xy=scene.robot[:2])
+    grid = nav_io.decode_nav_grid(grid_msg)
+    assert grid.status == nav_io.STATUS_OK
+    listener.wait_for("HEARTBEAT", lambda m: m.name == "nav" and counter(m, "grids_in") >= 1, timeout=5)
+
+    up = plan(bus, listener, scene.robot[:2], ON_PLATFORM, 0)
+    assert up.found, "no path up the ramp"
+    ramp = next(b for b in scene.boxes if b.name == "ramp")
+    on_ramp = [(x, y) for x, y in zip(up.x, up.y) if 3.9 < x < 5.3 and abs(y - ramp.center[1]) < 0.6]
+    assert on_ramp, list(zip(up.x, up.y))
+    poses = drive(listener, ON_PLATFORM, timeout=90)
+    assert math.hypot(poses[-1].x - ON_PLATFORM[0], poses[-1].y - ON_PLATFORM[1]) < 0.2
+
+    def refused(goal, word):
+        n = len(listener.messages["NAV_PATH"])
+        beats = len([m for m in listener.messages["HEARTBEAT"] if m.name == "nav"])
+        bus.publish("NAV_GOAL", pose(*goal))
+        path = listener.wait_for("NAV_PATH", timeout=10, count=n + 1)
+        path = listener.messages["NAV_PATH"][n]
+        assert not path.found
+        try:
+            beat = listener.wait_for("HEARTBEAT", lambda m: m.name == "nav" and "goal refused" in m.detail
+                                     and word in m.detail, timeout=10)
+        except TimeoutError:
+            raise AssertionError(f"nav did not refuse {goal}: {bus.log_of(nav)[-2000:]}")
+        assert counter(beat, "goals_refused") >= 1
+        return beat.detail, beats
+
+    detail, _ = refused(IN_PIT, "drop")
+    print("\n" + detail)
+    # A 1.0 m robot: the desk's top is an obstacle (a 0.5 m robot would pass under it).
+    p = projection_params_t()
+    p.utime, p.robot_size_m, p.step_height_m = 2, 1.0, math.nan
+    bus.publish("PROJECTION_PARAMS", p)
+    listener.wait_for("NAV_GRID", lambda m: abs(m.robot_size_m - 1.0) < 1e-6, timeout=10)
+    listener.wait_for("HEARTBEAT", lambda m: m.name == "nav" and counter(m, "grids_in") >= 2, timeout=5)
+    detail, _ = refused(ON_DESK, "obstacle")
+    print(detail)
+    # A grid for a robot where no ground can be: nav plans on nothing, and says why.
+    bad = nav_grid_t.decode(grid_msg.encode())
+    bad.status, bad.status_detail = nav_grid_t.STATUS_NO_GROUND, "the robot's own cell holds an obstacle"
+    bus.publish("NAV_GRID", bad)
+    listener.wait_for("HEARTBEAT", lambda m: m.name == "nav" and counter(m, "grids_unusable") >= 1, timeout=5)
+    detail, _ = refused(ON_PLATFORM, "no usable grid")
+    print(detail)
+    assert nav.poll() is None

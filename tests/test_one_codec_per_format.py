@@ -3,7 +3,9 @@ nav grid (the NAV_GRID message's blobs and the files a run writes).  Each format
 magic, a CSV parser, inflating a grid's blobs, parsing nav_grid.yaml) may appear only in that
 format's codec; a second reader anywhere in the project's code (services/, tools/, bench/) fails
 this test.  The tests themselves are left out: some read a format on purpose without the codec,
-as an independent check of the writer."""
+as an independent check of the writer, and so are the examples of what a module outside the
+project needs to read NAV_GRID (tools/examples/nav_grid_consumer.*: decoding it without the codec is
+their point)."""
 from __future__ import annotations
 
 import re
@@ -21,7 +23,8 @@ RULES = {
                             {"tools/tiltmap/mls_io.py"}),
     # a file that handles nav_grid_t's blobs and inflates something (both patterns)
     "nav grid blobs (Python)": ((".py",), (re.compile(r"\b(nav_grid_t|n_class_bytes|m\.classes|msg\.classes)\b"),
-                                           re.compile(r"decompress")), {"tools/tiltmap/nav_io.py"}),
+                                           re.compile(r"decompress")),
+                                {"tools/tiltmap/nav_io.py", "tools/examples/nav_grid_consumer.py"}),
     "nav grid blobs (C++)": ((".cc", ".h"), re.compile(r"zlib_decompress\([^)]*\b(classes|mrpt_gridmap)\b"),
                              {"services/projection2d/nav_grid_codec.cc"}),
     "nav_grid.yaml (Python)": ((".py",), re.compile(r"nav_grid\.yaml\"\)\.read_text|# tiltmap:\"\)"),

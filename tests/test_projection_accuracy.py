@@ -1,6 +1,10 @@
-"""projection2d on the bus against the scene's truth (docs/design.md §6): the office's table, pit, box,
+"""projection2d on the bus against the scene's truth (docs/design.md §6.2): the office's table, pit, box,
 shelf and walls, the corridor's stairs, ≥ 97 % agreement with the class computed from the truth
-(confusion matrix printed), the robot size changed at run time, hostile input counted."""
+(confusion matrix printed), the robot size changed at run time, hostile input counted.  The robot's
+pose is the scene's (ROBOT_POSE, as devsim publishes it): the ground is grown from there.  Two
+truths are printed: the single-level one of truth_grid.truth_classes (agreement over every cell,
+unknown ones included, as before) and the reachable one (tiltmap.truth_grid.reachable_truth: over
+the cells whose truth is known, away from class boundaries), which must agree on ≥ 97 % too."""
 from __future__ import annotations
 
 import math
@@ -12,7 +16,7 @@ from tiltmap import nav_io, paths
 from tiltmap import truth_grid as tg
 from tiltmap.scene import Scene
 from tiltmap.snapshot import encode_snapshot
-from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, projection_params_t
+from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, pose2d_t, projection_params_t
 
 STEP = 0.10
 OFFICE_GEOM = tg.GridGeometry(-1.0, -1.0, 0.05, 200, 160)
@@ -39,11 +43,23 @@ def snapshot_of(body, seq: int = 1) -> mls_snapshot_t:
     return encode_snapshot(body, env)
 
 
-def start_projection(bus, *extra):
+def robot_pose(scene) -> pose2d_t:
+    p = pose2d_t()
+    p.utime, (p.x, p.y, p.theta) = 1, scene.robot
+    p.vx = p.vy = p.omega = 0.0
+    return p
+
+
+def start_projection(bus, *extra, scene=None):
+    """projection2d on the bus; with `scene`, the scene's robot pose sent on ROBOT_POSE first."""
     listener = bus.listen({"NAV_GRID": nav_grid_t, "HEARTBEAT": heartbeat_t})
     proc = bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
                       paths.REPO / "services/projection2d/projection2d.toml", *extra], "projection2d")
     listener.wait_for("HEARTBEAT", lambda m: m.name == "projection2d", timeout=10)
+    if scene is not None:
+        bus.publish("ROBOT_POSE", robot_pose(scene))
+        listener.wait_for("HEARTBEAT", lambda m: m.name == "projection2d" and
+                          dict(zip(m.counter_names, m.counter_values)).get("poses_in", 0) >= 1, timeout=10)
     return proc, listener
 
 
@@ -51,17 +67,25 @@ def scored(scene, geom, obs, grid: nav_io.NavGrid, robot: float, label: str):
     truth = tg.truth_classes(scene, geom, obs, robot, STEP)
     judged = tg.judged(truth, grid.classes, tg.boundary_obstacles(scene, geom, robot, STEP))
     m = tg.confusion(judged, grid.classes)
-    print(f"\n{label}, robot_size {robot} m:\n{tg.format_confusion(m)}")
+    print(f"\n{label}, robot_size {robot} m, single-level truth:\n{tg.format_confusion(m)}")
+    reach = tg.reachable_truth(scene, geom, obs, robot, STEP, noise_scale=0.0).judge(grid.classes)
+    print(f"{label}, robot_size {robot} m, reachable truth (known cells):\n{reach.table()}")
+    assert reach.agreement >= 0.97
     return judged, np.trace(m) / m.sum()
 
 
 def test_office_grid_against_truth(bus, office):
     scene, obs, body = office
-    proc, listener = start_projection(bus, "--set", "robot_size=500")
+    proc, listener = start_projection(bus, "--set", "robot_size=500", scene=scene)
     bus.publish("MLS_SNAPSHOT", snapshot_of(body))
     msg = listener.wait_for("NAV_GRID", timeout=10)
     assert len(msg.encode()) <= 16 * 1024  # one datagram
     grid = nav_io.decode_nav_grid(msg)
+    assert grid.status == nav_io.STATUS_OK and grid.robot_xy == pytest.approx(scene.robot[:2])
+    assert grid.ground_z == pytest.approx(0.0, abs=0.01)
+    # The robot's own cell is ground: it stands there though no beam sees under it.
+    ix, iy = grid.cell_of(*scene.robot[:2])
+    assert grid.classes[iy, ix] == nav_io.FREE
     assert (grid.classes.shape, grid.resolution) == ((160, 200), pytest.approx(0.05))
     assert grid.counts == list(msg.counts)
     truth, agree = scored(scene, OFFICE_GEOM, obs, grid, 0.5, "office")
@@ -109,7 +133,7 @@ def test_office_grid_against_truth(bus, office):
 
 def test_corridor_stairs_are_negative(bus, corridor):
     scene, obs, body = corridor
-    _, listener = start_projection(bus)
+    _, listener = start_projection(bus, scene=scene)
     bus.publish("MLS_SNAPSHOT", snapshot_of(body))
     grid = nav_io.decode_nav_grid(listener.wait_for("NAV_GRID", timeout=10))
     truth, agree = scored(scene, CORRIDOR_GEOM, obs, grid, 0.5, "corridor")

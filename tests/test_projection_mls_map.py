@@ -1,7 +1,7 @@
 """The grid from the real map server: tiltmap-mls-map builds the MLS map of a simulated office
 sweep (exact points, as devsim's direct mode sends them), projection2d projects its snapshot, and
 the grid is judged against the scene's truth where the map says the beams went (confusion matrix
-printed)."""
+printed).  The robot's pose is the run's configured one (robot_pos_x/y), no ROBOT_POSE."""
 from __future__ import annotations
 
 import time
@@ -39,7 +39,9 @@ def test_office_grid_from_the_map_server(bus, tmp_path):
                "--set", f'checkpoint_dir="{tmp_path / "ckpt"}"', "--set", "restore=false",
                "--set", "snapshot_period_s=0", "--set", "checkpoint_period_s=0"], "mls_map")
     bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
-               paths.REPO / "services/projection2d/projection2d.toml"], "projection2d")
+               paths.REPO / "services/projection2d/projection2d.toml",  # the run's configured pose (mm)
+               "--set", f"robot_pos_x={scene.robot[0] * 1000:g}", "--set", f"robot_pos_y={scene.robot[1] * 1000:g}"],
+              "projection2d")
     for name in ("mls_map", "projection2d"):
         listener.wait_for("HEARTBEAT", lambda m, n=name: m.name == n, timeout=15)
     for m in clouds(scene):

@@ -5,16 +5,15 @@ by tiltmap.judge, never by the stages' own figures.  One table per room is print
 every figure beside its target).
 
 Per room, at the target: MLS upward-surface coverage ≥ 98 %, spurious blocks ≤ 0.5 %, no false
-plane, every grid class's precision and recall ≥ 95 % (over ≥ 50 judged cells), points per beam
+plane, every grid class's precision and recall ≥ 95 % (over ≥ 50 judged cells, against the ground
+the robot reaches: truth_grid.reachable_truth), points per beam
 RMS ≤ 3 mm and p99 ≤ 10 mm within 4.5 m.  Figures known to
 fall short today are asserted at today's level here and at their target by the strict xfails at
 the end of the file, which name what they wait for:
   - planes: every face hit over ≥ 0.4 m² found and none false; today only the faces the planes
     stage can support (≥ min_inliers blocks, not within fan_distance of the tilt axis) are
     asserted, and a false plane is let pass at the foot of a ramp only;
-  - ramps: the cells free only by climbing a ramp (the ramp above step_height, the platform at its
-    top) free; today the grid is judged against truth_grid's rule (ground within step_height of z = 0);
-  - free recall at the fringes of what a sweep saw: today ≥ 85 %;
+  - the grid: negative precision and obstacle recall today ≥ 90 % (what a sweep saw only in part);
   - points per beam: today RMS ≤ 7 mm and p99 ≤ 25 mm (sync against devsim's PTU physics).
 What was hit, for the map, planes and grid, is points.npz's points on their nearest true faces
 (each stage after sync judged on its input); the points are judged against SIM_TRUTH's per-beam
@@ -203,13 +202,15 @@ def test_planes_today(rooms_run, seed):
     assert len(elsewhere) <= 1, f"{_where(j)}: false planes away from ramps {sorted(elsewhere)} (today's level: 1)"
 
 
-def test_grid_today(rooms_run, seed):
-    """The grid against truth_grid's classes (ground within step_height of z = 0, as projection2d
-    defines it today): every class's precision and recall at 95 %, free recall at today's 85 %."""
+def test_grid(rooms_run, seed):
+    """The grid against the reachable truth (up the ramps, onto the platforms, the band over each
+    cell's own ground): every class's precision and recall at 95 % (negative precision and obstacle
+    recall at today's 90 %), and the cells free only by climbing free at 95 % where a room has
+    enough of them."""
     j = rooms_run.get(seed)
-    assert j.grid["floor"].scores["free"].truth > 1000, _where(j)
-    bad = _failures(j, ["grid_free", "grid_obstacle", "grid_negative"])
-    assert not bad, "\n".join(bad) + "\n" + judge.tg.format_confusion(j.grid["floor"].confusion)
+    assert j.grid.scores["free"].truth > 1000, _where(j)
+    bad = _failures(j, ["grid_"])
+    assert not bad, "\n".join(bad) + "\n" + judge.tg.format_confusion(j.grid.confusion)
 
 
 def test_points_per_beam(rooms_run, seed):
@@ -252,18 +253,14 @@ def test_planes_every_face_target(rooms_run):
 
 
 @pytest.mark.timeout(3600)
-@pytest.mark.xfail(strict=True, reason="waits for projection2d to stand on ramps and the platforms they "
-                                       "reach: " + judge.RAMPS_SHORT)
-def test_grid_ramps_target(rooms_run):
-    bad = _short_everywhere(rooms_run, ["grid_reachable_"])
-    assert not bad, "\n".join(bad)
-
-
-@pytest.mark.timeout(3600)
-@pytest.mark.xfail(strict=True, reason="waits for projection2d and truth_grid to agree on when a cell's "
-                                       "floor was seen: " + judge.FRINGE_SHORT)
-def test_grid_free_recall_target(rooms_run):
-    bad = _short_everywhere(rooms_run, ["grid_free_recall"])
+@pytest.mark.xfail(strict=True, reason="waits for projection2d to reach what a sweep saw only in part: "
+                                       + judge.GRID_SHORT)
+def test_grid_target(rooms_run):
+    bad = _short_everywhere(rooms_run, ["grid_"])
+    for j in rooms_run.all():
+        up = j.grid.scores["climbed"]
+        if judge.GRID_CLIMBED_MIN_CELLS <= up.truth < judge.GRID_MIN_CELLS and up.recall < judge.GRID_TARGET:
+            bad.append(f"{_where(j)}: climbed cells free {up.correct} of {up.truth}")
     assert not bad, "\n".join(bad)
 
 

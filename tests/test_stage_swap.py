@@ -92,6 +92,7 @@ def test_projection_swapped_for_the_python_example(tmp_path):
     assert np.array_equal(nav_io.decode_nav_grid(mine).classes, files["classes"])
     assert summary["grid"] == dict(zip(("unknown", "free", "obstacle", "negative"), mine.counts))
     assert abs(mine.robot_size_m - 0.5) < 1e-6 and abs(mine.step_height_m - 0.1) < 1e-6
+    assert mine.status == nav_grid_t.STATUS_NO_POSE and mine.status_detail
     counts = dict(zip(("unknown", "free", "obstacle", "negative"), mine.counts))
     assert counts["free"] > 3000 and counts["obstacle"] > 200 and counts["negative"] > 50, counts
 

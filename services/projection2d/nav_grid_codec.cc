@@ -1,6 +1,9 @@
 #include "nav_grid_codec.h"
 
+#include <zlib.h>
+
 #include <cmath>
+#include <limits>
 #include <string>
 
 #include <mrpt/io/CMemoryStream.h>
@@ -19,23 +22,53 @@ float occupancy_of(int8_t c) {
   }
 }
 
-mrpt::maps::COccupancyGridMap2D to_occupancy_grid(const NavGrid& g) {
-  const double r = g.resolution_m;
-  mrpt::maps::COccupancyGridMap2D map(static_cast<float>(g.x_min_m), static_cast<float>(g.x_min_m + g.width * r),
-                                      static_cast<float>(g.y_min_m), static_cast<float>(g.y_min_m + g.height * r),
-                                      static_cast<float>(r));
+namespace {
+
+// The class raster into an MRPT grid of the same geometry (already sized).
+void fill_occupancy(const NavGrid& g, mrpt::maps::COccupancyGridMap2D& map) {
   if (static_cast<int>(map.getSizeX()) != g.width || static_cast<int>(map.getSizeY()) != g.height)
     throw NavGridError("MRPT resized the grid to " + std::to_string(map.getSizeX()) + "x" +
                        std::to_string(map.getSizeY()));
   // MRPT stores log-odds; three values only, so convert each once.
-  const auto lf = mrpt::maps::COccupancyGridMap2D::p2l(1.0f), lo = mrpt::maps::COccupancyGridMap2D::p2l(0.0f),
+  using Cell = mrpt::maps::COccupancyGridMap2D::cellType;
+  const Cell lf = mrpt::maps::COccupancyGridMap2D::p2l(1.0f), lo = mrpt::maps::COccupancyGridMap2D::p2l(0.0f),
              lu = mrpt::maps::COccupancyGridMap2D::p2l(0.5f);
+  const Cell lut[4] = {lu, lf, lo, lo};
   for (int y = 0; y < g.height; ++y) {
-    auto* row = map.getRow(y);
+    Cell* row = map.getRow(y);
     const int8_t* src = g.classes.data() + static_cast<size_t>(y) * g.width;
-    for (int x = 0; x < g.width; ++x) row[x] = src[x] == kFree ? lf : (src[x] == kUnknown ? lu : lo);
+    for (int x = 0; x < g.width; ++x) row[x] = lut[src[x] & 3];
   }
+}
+
+mrpt::maps::COccupancyGridMap2D sized_map(const NavGrid& g) {
+  const double r = g.resolution_m;
+  return mrpt::maps::COccupancyGridMap2D(static_cast<float>(g.x_min_m), static_cast<float>(g.x_min_m + g.width * r),
+                                         static_cast<float>(g.y_min_m), static_cast<float>(g.y_min_m + g.height * r),
+                                         static_cast<float>(r));
+}
+
+}  // namespace
+
+mrpt::maps::COccupancyGridMap2D to_occupancy_grid(const NavGrid& g) {
+  mrpt::maps::COccupancyGridMap2D map = sized_map(g);
+  fill_occupancy(g, map);
   return map;
+}
+
+std::vector<uint8_t> deflate_runs(const uint8_t* data, size_t n) {
+  z_stream zs{};
+  if (deflateInit2(&zs, 1, Z_DEFLATED, 15, 8, Z_RLE) != Z_OK) throw std::runtime_error("zlib: init failed");
+  std::vector<uint8_t> out(deflateBound(&zs, static_cast<uLong>(n)));
+  zs.next_in = const_cast<Bytef*>(data);
+  zs.avail_in = static_cast<uInt>(n);
+  zs.next_out = out.data();
+  zs.avail_out = static_cast<uInt>(out.size());
+  const int rc = deflate(&zs, Z_FINISH);
+  out.resize(zs.total_out);
+  deflateEnd(&zs);
+  if (rc != Z_STREAM_END) throw std::runtime_error("zlib: compression failed");
+  return out;
 }
 
 std::vector<uint8_t> serialize_grid(const mrpt::maps::COccupancyGridMap2D& grid) {
@@ -59,9 +92,14 @@ mrpt::maps::COccupancyGridMap2D deserialize_grid(const uint8_t* data, size_t n) 
   return map;
 }
 
-tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& g, const ProjectionParams& p, int64_t snapshot_seq,
-                                              int64_t utime, bool compress) {
-  tiltmap_lcm::nav_grid_t m;
+void NavGridEncoder::encode(const NavGrid& g, const ProjectionParams& p, int64_t snapshot_seq, int64_t utime,
+                            bool compress, tiltmap_lcm::nav_grid_t& m) {
+  if (g.width != width_ || g.height != height_ || g.x_min_m != x_min_ || g.y_min_m != y_min_ ||
+      g.resolution_m != resolution_) {
+    map_ = sized_map(g);
+    width_ = g.width, height_ = g.height, x_min_ = g.x_min_m, y_min_ = g.y_min_m, resolution_ = g.resolution_m;
+  }
+  fill_occupancy(g, map_);
   m.utime = utime;
   m.snapshot_seq = snapshot_seq;
   m.robot_size_m = static_cast<float>(p.robot_size_m);
@@ -71,12 +109,12 @@ tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& g, const Projection
   m.y_min_m = static_cast<float>(g.y_min_m);
   m.width = g.width;
   m.height = g.height;
-  std::vector<uint8_t> mrpt_bytes = serialize_grid(to_occupancy_grid(g));
+  std::vector<uint8_t> mrpt_bytes = serialize_grid(map_);
   const auto* cls = reinterpret_cast<const uint8_t*>(g.classes.data());
   if (compress) {
     m.encoding = 1;  // mls_snapshot_t.ZLIB
-    m.mrpt_gridmap = zlib_compress(mrpt_bytes.data(), mrpt_bytes.size(), 9);
-    m.classes = zlib_compress(cls, g.classes.size(), 9);
+    m.mrpt_gridmap = deflate_runs(mrpt_bytes.data(), mrpt_bytes.size());
+    m.classes = deflate_runs(cls, g.classes.size());
   } else {
     m.encoding = 0;
     m.mrpt_gridmap = std::move(mrpt_bytes);
@@ -85,6 +123,19 @@ tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& g, const Projection
   m.n_mrpt_bytes = static_cast<int32_t>(m.mrpt_gridmap.size());
   m.n_class_bytes = static_cast<int32_t>(m.classes.size());
   for (int c = 0; c < 4; ++c) m.counts[c] = g.counts[c];
+  constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+  m.status = static_cast<int8_t>(g.status);
+  m.status_detail = g.status_detail;
+  m.robot_x_m = p.has_pose ? static_cast<float>(p.robot_x_m) : kNaN;
+  m.robot_y_m = p.has_pose ? static_cast<float>(p.robot_y_m) : kNaN;
+  m.ground_z_m = g.robot_ground_z;
+  m.max_slope_deg = p.ground == GroundRule::kReachable ? static_cast<float>(p.max_slope_deg) : kNaN;
+}
+
+tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& g, const ProjectionParams& p, int64_t snapshot_seq,
+                                              int64_t utime, bool compress) {
+  tiltmap_lcm::nav_grid_t m;
+  NavGridEncoder().encode(g, p, snapshot_seq, utime, compress, m);
   return m;
 }
 
@@ -93,6 +144,8 @@ DecodedNavGrid decode_nav_grid_message(const tiltmap_lcm::nav_grid_t& m) {
     throw NavGridError("bad grid size");
   if (!(std::isfinite(m.resolution_m) && m.resolution_m > 0 && std::isfinite(m.x_min_m) && std::isfinite(m.y_min_m)))
     throw NavGridError("bad grid geometry");
+  if (m.status < static_cast<int8_t>(GridStatus::kOk) || m.status > static_cast<int8_t>(GridStatus::kOffMap))
+    throw NavGridError("unknown status " + std::to_string(m.status));
   if (m.n_mrpt_bytes != static_cast<int32_t>(m.mrpt_gridmap.size()) ||
       m.n_class_bytes != static_cast<int32_t>(m.classes.size()))
     throw NavGridError("blob sizes disagree with their counts");
@@ -119,6 +172,9 @@ DecodedNavGrid decode_nav_grid_message(const tiltmap_lcm::nav_grid_t& m) {
   d.grid.y_min_m = m.y_min_m;
   d.grid.width = m.width;
   d.grid.height = m.height;
+  d.grid.status = static_cast<GridStatus>(m.status);
+  d.grid.status_detail = m.status_detail;
+  d.grid.robot_ground_z = m.ground_z_m;
   d.grid.classes.resize(n);
   for (size_t k = 0; k < n; ++k) {
     const int8_t c = static_cast<int8_t>(cls[k]);

@@ -4,6 +4,7 @@ add_library(tiltmap_sync_core STATIC
   axis_history.cc
   pose_history.cc
   kinematics.cc
+  calibration.cc
   scan_converter.cc)
 target_include_directories(tiltmap_sync_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(tiltmap_sync_core PUBLIC Eigen3::Eigen PRIVATE tiltmap_simd)
@@ -13,4 +14,4 @@ add_executable(tiltmap-sync sync_main.cc synchronizer.cc)
 target_link_libraries(tiltmap-sync PRIVATE tiltmap_sync_core tiltmap_common)
 
 tiltmap_add_test(sync_test tilt_profile_test.cc kinematics_test.cc scan_converter_test.cc
-  LIBS tiltmap_sync_core)
+  calibration_test.cc LIBS tiltmap_sync_core)

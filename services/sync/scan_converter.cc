@@ -299,6 +299,11 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   const double step_dt = scan.timing.period_s / ScanTiming::kStepsPerRevolution;
   const int64_t t_s = scan.start_utime;
   const int64_t t_end = t_s + static_cast<int64_t>(scan.timing.period_s * 1e6);
+  // A calibration's clock offset: the axes and the pose are looked up this much later than the
+  // readings' stamped times (t_q); the points keep their stamped dt.
+  const Calibration& cal = opt_.calibration;
+  const bool calibrated = !cal.identity();
+  const int64_t t_q = t_s + static_cast<int64_t>(std::llround(cal.time_offset_s * 1e6));
 
   if (opt_.algorithm == Algorithm::kStopAndGo &&
       (pan.moving_during(t_s, t_end) || tilt.moving_during(t_s, t_end))) {
@@ -308,16 +313,17 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   const bool per_beam = opt_.algorithm == Algorithm::kPerBeam;
 
   const double span = scan.timing.period_s * 1.001;
-  const bool pose_static = !per_beam || poses.static_during(t_s, t_end);
+  const bool pose_static = !per_beam || poses.static_during(t_q, t_end + (t_q - t_s));
   const double min_mm = opt_.min_range_m * 1e3, max_mm = opt_.max_range_m * 1e3;
   double rx, ry, rth;
-  PoseHistory::Cursor pose_c(poses, t_s);
+  PoseHistory::Cursor pose_c(poses, t_q);
   pose_c.at(0.0, &rx, &ry, &rth);
   // Per beam, the common case is the pan (and the robot) still for the whole scan and the tilt in
-  // a few pieces of its move: the vectorised whole-scan path.
+  // a few pieces of its move: the vectorised whole-scan path, which evaluates the nominal chain
+  // only (a calibrated rig takes the general path below).
   double pq[3] = {0, 0, 0};
-  const bool pan_quad = pan.quadratic_over(t_s, per_beam ? span : 0.0, pq);
-  if (!naive && pan_quad && pose_static && (!per_beam || (pq[1] == 0 && pq[2] == 0))) {
+  const bool pan_quad = pan.quadratic_over(t_q, per_beam ? span : 0.0, pq);
+  if (!naive && !calibrated && pan_quad && pose_static && (!per_beam || (pq[1] == 0 && pq[2] == 0))) {
     const double V0 = per_beam ? 0.0 : tilt.position(t_s, 0.0);
     const double P = pq[0] + rth;
     convert_general_ = false;
@@ -339,16 +345,19 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   int32_t* OI = out->origin_index.data();
   float* ORG = out->origins.data();
 
-  AxisHistory::Cursor pan_c(pan, t_s), tilt_c(tilt, t_s);
-  // One pan/tilt for the scan (algorithms 1 and 2): at its start.
-  double H = pan_c.position(0.0), V = tilt_c.position(0.0);
+  AxisHistory::Cursor pan_c(pan, t_q), tilt_c(tilt, t_q);
+  // One pan/tilt for the scan (algorithms 1 and 2): at its start.  A calibration's encoder zeros
+  // are added to every angle the axes give.
+  double H = pan_c.position(0.0) + cal.pan_zero, V = tilt_c.position(0.0) + cal.tilt_zero;
   // Otherwise an axis at rest or in one piece of its move for the whole scan has an angle
   // quadratic in the reading's time, and at rest constant cos/sin.
   double tq[3] = {V, 0, 0};
   pq[0] = H;
   pq[1] = pq[2] = 0;
-  const bool pan_q = !per_beam || pan.quadratic_over(t_s, span, pq);
-  const bool tilt_quad = !per_beam || tilt.quadratic_over(t_s, span, tq);
+  const bool pan_q = !per_beam || pan.quadratic_over(t_q, span, pq);
+  const bool tilt_quad = !per_beam || tilt.quadratic_over(t_q, span, tq);
+  if (per_beam && pan_q) pq[0] += cal.pan_zero;
+  if (per_beam && tilt_quad) tq[0] += cal.tilt_zero;
   const bool P_const = !per_beam || (pose_static && pan_q && pq[1] == 0 && pq[2] == 0);
   const bool V_const = !per_beam || (tilt_quad && tq[1] == 0 && tq[2] == 0);
   const bool pan_quad_beams = per_beam && pan_q;
@@ -381,8 +390,8 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
     const double r = r_mm * 1e-3;
     if (per_beam) {
       if (!pose_static) pose_c.at(dt, &rx, &ry, &rth);
-      H = pan_quad_beams ? pq[0] + dt * (pq[1] + dt * pq[2]) : pan_c.position(dt);
-      V = tilt_quad ? tq[0] + dt * (tq[1] + dt * tq[2]) : tilt_c.position(dt);
+      H = pan_quad_beams ? pq[0] + dt * (pq[1] + dt * pq[2]) : pan_c.position(dt) + cal.pan_zero;
+      V = tilt_quad ? tq[0] + dt * (tq[1] + dt * tq[2]) : tilt_c.position(dt) + cal.tilt_zero;
     }
     double p[3], o[3];
     if (naive) {
@@ -393,7 +402,10 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
     } else {
       if (!P_const) trP.eval(H + rth, &cP, &sP);
       if (!V_const) trV.eval(V, &cV, &sV);
-      beam_point(mount_, cP, sP, cV, sV, cL[i], sL[i], r, rx, ry, p, o);
+      if (calibrated && !cal.geometric_identity())
+        calibrated_beam_point(mount_, cal, cP, sP, cV, sV, cL[i], sL[i], r, rx, ry, p, o);
+      else
+        beam_point(mount_, cP, sP, cV, sV, cL[i], sL[i], r, rx, ry, p, o);
     }
     const double dx = o[0] - last_o[0], dy = o[1] - last_o[1], dz = o[2] - last_o[2];
     if (dx * dx + dy * dy + dz * dz > tol2) {

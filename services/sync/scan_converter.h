@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "axis_history.h"
+#include "calibration.h"
 #include "kinematics.h"
 #include "pose_history.h"
 #include "scan_timing.h"
@@ -26,6 +27,7 @@ struct ConverterOptions {
   double min_range_m = 0.020;        // below: the URG's error codes
   double max_range_m = 5.600;        // beyond: dropped (the URG's DMAX)
   double origin_tolerance_m = 0.001; // a new origin once the sensor moved this much in a scan
+  Calibration calibration;           // the rig's deviations (calibration.h); identity: the drawing's
 };
 
 struct ScanData {
@@ -63,7 +65,8 @@ class ScanConverter {
   const ConverterOptions& options() const { return opt_; }
 
   // Appends the scan's points to `out` (cleared first).  `naive`: the same with three 4×4
-  // products and library trigonometry per beam (reference for tests and the benchmark).
+  // products and library trigonometry per beam (reference for tests and the benchmark; it applies
+  // a calibration's clock offset and encoder zeros but not its laser offset and angles).
   ConvertStatus convert(const ScanData& scan, const AxisHistory& pan, const AxisHistory& tilt,
                         const PoseHistory& poses, PointBuffer* out, bool naive = false);
 

@@ -1,5 +1,5 @@
 // tiltmap-sync: laser scans + PTU moves + robot poses -> world points (POINTS), and sweeps.
-//   tiltmap-sync --config services/sync/sync.toml [--set sync.algorithm=2 ...]
+//   tiltmap-sync --config services/sync/sync.toml [--set sync.algorithm=2 ...] [--calibration FILE]
 #include <exception>
 #include <iostream>
 
@@ -18,7 +18,10 @@ int main(int argc, char** argv) {
     // sweep's state file is touched.
     if (!svc.end_startup()) return 0;
     sync.report_lost_sweep();
-    svc.heartbeat().set_detail("algorithm " + std::to_string(static_cast<int>(options.converter.algorithm)));
+    const tiltmap::sync::Calibration& cal = options.converter.calibration;
+    svc.heartbeat().set_detail("algorithm " + std::to_string(static_cast<int>(options.converter.algorithm)) +
+                               (cal.source.empty() ? "" : ", calibration " + cal.source));
+    if (!cal.source.empty()) std::cerr << "sync: calibration " << cal.describe() << "\n";
     return svc.run([&](int64_t now) { sync.on_tick(now); }, 20);
   } catch (const std::exception& e) {
     std::cerr << "sync: " << e.what() << "\n";

@@ -51,6 +51,10 @@ SyncOptions SyncOptions::from_config(const Config& c) {
   o.converter.min_range_m = c.get_double("sync.min_range", 20.0) * 1e-3;
   o.converter.max_range_m = c.get_double("sync.max_range", 5600.0) * 1e-3;
   o.converter.origin_tolerance_m = c.get_double("sync.origin_tolerance", 1.0) * 1e-3;
+  // `--calibration FILE` (docs/calibration.md): read and checked whole here, before anything
+  // starts; a bad file throws, and sync exits with the reason.
+  const std::string calibration = c.get_string("calibration", "");
+  if (!calibration.empty()) o.converter.calibration = load_calibration(calibration);
   o.wait_timeout_s = c.get_double("sync.wait_timeout_s", 0.5);
   o.max_queued_scans = static_cast<size_t>(std::max<int64_t>(1, c.get_int("sync.max_queued_scans", 16)));
   o.command_timeout_s = c.get_double("sync.command_timeout_s", 0.5);

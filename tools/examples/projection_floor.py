@@ -68,6 +68,11 @@ def on_snapshot(snap):
     g.classes = zlib.compress(classes.tobytes())
     g.n_class_bytes = len(g.classes)
     g.counts = [int((classes == c).sum()) for c in range(4)]
+    g.status = nav_grid_t.STATUS_NO_POSE                             # ground from the nominal floor, not a pose
+    g.status_detail = "single-level rule from floor_z (tools/examples/projection_floor.py); no MRPT grid"
+    g.robot_x_m = g.robot_y_m = float("nan")
+    g.ground_z_m = floor
+    g.max_slope_deg = 90.0                                           # no slope limit in this rule
     stage.publish("NAV_GRID", g)
 
 

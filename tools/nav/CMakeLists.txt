@@ -5,6 +5,8 @@ find_package(mrpt-maps REQUIRED)
 add_library(tiltmap_nav STATIC nav_core.cc)
 target_include_directories(tiltmap_nav PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(tiltmap_nav PUBLIC mrpt::nav mrpt::maps)
+# A relative nav.reactive_ini not in the working directory is looked for among the shipped examples.
+target_compile_definitions(tiltmap_nav PRIVATE TILTMAP_NAV_INI_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
 
 add_executable(tiltmap-nav-offline nav_offline.cc)
 target_link_libraries(tiltmap-nav-offline PRIVATE tiltmap_nav)

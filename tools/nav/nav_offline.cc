@@ -3,7 +3,10 @@
 // drives the simulated robot with the reactive navigator; prints what happened, one item a line.
 //
 //   tiltmap-nav-offline nav_grid.gridmap [--cells OUT] [--start X Y TH] [--goal X Y]
-//                       [--robot-radius R] [--unknown-is-obstacle]
+//                       [--robot-radius R] [--unknown-is-obstacle] [--ini REACTIVE.ini]
+//
+// --ini: the reactive navigator's MRPT .ini (default: the shipped holonomic.ini); a relative name
+// is looked for in the working directory, then among the shipped examples (tools/nav/).
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -20,11 +23,11 @@ namespace tn = tiltmap::nav;
 int main(int argc, char** argv) {
   if (argc < 2) {
     std::fprintf(stderr, "usage: tiltmap-nav-offline GRIDMAP [--cells OUT] [--start X Y TH] [--goal X Y] "
-                         "[--robot-radius R] [--unknown-is-obstacle] [--max-speed V]\n");
+                         "[--robot-radius R] [--unknown-is-obstacle] [--max-speed V] [--ini REACTIVE.ini]\n");
     return 2;
   }
   tn::NavParams params;
-  std::string cells_out;
+  std::string cells_out, ini_name = "holonomic.ini";
   bool have_goal = false, scan_at = false;
   double sx = 0, sy = 0;
   mrpt::math::TPose2D start(0, 0, 0);
@@ -43,8 +46,16 @@ int main(int argc, char** argv) {
     else if (a == "--robot-radius") { need(1); params.robot_radius_m = std::atof(argv[++i]); }
     else if (a == "--max-speed") { need(1); params.max_speed_m_s = std::atof(argv[++i]); }
     else if (a == "--unknown-is-obstacle") params.unknown_is_obstacle = true;
+    else if (a == "--ini") { need(1); ini_name = argv[++i]; }
     else if (a == "--scan") { need(2); scan_at = true; sx = std::atof(argv[++i]); sy = std::atof(argv[++i]); }
     else { std::fprintf(stderr, "unknown argument %s\n", a.c_str()); return 2; }
+  }
+  tn::ReactiveIni ini;
+  try {
+    ini = tn::read_reactive_ini(tn::resolve_ini(ini_name, {tn::shipped_ini_dir()}));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "%s\n", e.what());
+    return 1;
   }
   mrpt::maps::COccupancyGridMap2D grid;
   try {
@@ -65,14 +76,19 @@ int main(int argc, char** argv) {
       }
   }
   if (scan_at) {  // the virtual laser the reactive navigator senses with, at (sx, sy)
-    tn::GridNavigator nav(params);
-    nav.set_grid(grid);
-    nav.set_pose({sx, sy, 0});
-    for (const auto& p : nav.sense()) std::printf("obstacle %.3f %.3f\n", p.x, p.y);
+    try {
+      tn::GridNavigator nav(params, ini);
+      nav.set_grid(grid);
+      nav.set_pose({sx, sy, 0});
+      for (const auto& p : nav.sense()) std::printf("obstacle %.3f %.3f\n", p.x, p.y);
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "%s\n", e.what());
+      return 1;
+    }
   }
   if (!have_goal) return 0;
   try {
-    tn::GridNavigator nav(params);
+    tn::GridNavigator nav(params, ini);
     nav.set_grid(grid);
     nav.set_pose(start);
     tn::PlannedPath path;

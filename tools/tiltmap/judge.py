@@ -40,7 +40,6 @@ import json
 import math
 import subprocess
 import tomllib
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,7 +47,7 @@ import numpy as np
 
 from . import mls_io, paths
 from . import truth_grid as tg
-from .nav_io import FREE, NEGATIVE, OBSTACLE, UNKNOWN, read_nav_files
+from .nav_io import FREE, read_nav_files
 from .rooms import separated
 from .scene import MAX_RANGE_M, MIN_RANGE_M, STEPS_PER_REV, Scene, sigma_of_range
 
@@ -416,170 +415,30 @@ def at_slope(scene: Scene, points: np.ndarray, within: float = 0.05) -> np.ndarr
 
 # ======================================================================== the grid
 @dataclass
-class ClassScore:
-    name: str
-    truth: int                   # judged cells of this class in the truth
-    predicted: int               # judged cells the grid gives this class
-    correct: int
-
-    @property
-    def precision(self) -> float:
-        return self.correct / self.predicted if self.predicted else float("nan")
-
-    @property
-    def recall(self) -> float:
-        return self.correct / self.truth if self.truth else float("nan")
-
-
-@dataclass
 class GridJudgement:
-    truth_kind: str              # "floor" (truth_grid's) or "reachable"
-    scores: dict[str, ClassScore]
+    scores: dict[str, tg.ClassScore]  # free, obstacle, negative; and climbed (free's recall where
+                                      # the ground is above step_height: up ramps, on the platforms)
     judged: int                  # cells with a known truth away from boundaries
     excluded: int                # known cells left out as near a boundary
     confusion: np.ndarray        # 4x4 on the judged cells, rows truth, columns grid
-    margin_m: float
 
 
-def near_boundary(scene: Scene, geom: tg.GridGeometry, robot_size: float, step: float, margin: float,
-                  spacing: float | None = None) -> np.ndarray:
-    """Cells whose physical class (truth_grid's) changes within `margin` of their centre, sampled on
-    a raster `spacing` fine (half a cell: a 3 cm panel between two cell centres is seen) that has
-    every cell centre among its samples."""
-    s = spacing or geom.resolution / 2
-    ratio = int(round(geom.resolution / s))
-    n = max(1, math.ceil(margin / s - 1e-9))
-    fine = tg.GridGeometry(geom.x_min + geom.resolution / 2 - (n + 0.5) * s,
-                           geom.y_min + geom.resolution / 2 - (n + 0.5) * s, s,
-                           ratio * (geom.width - 1) + 2 * n + 1, ratio * (geom.height - 1) + 2 * n + 1)
-    phys = tg.physical_classes(scene, fine, robot_size, step)[0]
-    h, w = geom.height, geom.width
-
-    def at(a: int, b: int) -> np.ndarray:  # the fine samples (a, b) steps from every cell centre
-        return phys[n + a: n + a + ratio * (h - 1) + 1: ratio, n + b: n + b + ratio * (w - 1) + 1: ratio]
-
-    centre = at(0, 0)
-    out = np.zeros((h, w), dtype=bool)
-    for a in range(-n, n + 1):
-        for b in range(-n, n + 1):
-            if a or b:
-                out |= at(a, b) != centre
-    return out
-
-
-def standing_levels(scene: Scene, geom: tg.GridGeometry, robot_size: float, step: float) -> np.ndarray:
-    """levels[cell, k]: the tops of the cell's solids the robot could stand on (not inside another
-    solid, nothing in (top + step, top + robot_size)), NaN padded."""
-    gx, gy = geom.centres()
-    iv = scene.vertical_intervals(np.column_stack([gx.ravel(), gy.ravel()]))
-    present = np.isfinite(iv[:, :, 1])
-    k = max(1, int(present.sum(axis=1).max()))
-    order = np.argsort(~present, axis=1, kind="stable")[:, :k]
-    lo = np.take_along_axis(iv[:, :, 0], order, axis=1)
-    hi = np.take_along_axis(iv[:, :, 1], order, axis=1)
-    z = hi[:, :, None]                 # each candidate level against every solid of its cell
-    with np.errstate(invalid="ignore"):
-        in_band = (hi[:, None, :] > z + step) & (lo[:, None, :] < z + robot_size)
-        buried = (lo[:, None, :] <= z) & (hi[:, None, :] > z + 1e-9)   # under another solid's top
-    blocked = (in_band | buried).any(axis=2)
-    return np.where(np.isfinite(hi) & ~blocked, hi, np.nan)
-
-
-def reachable_ground(scene: Scene, geom: tg.GridGeometry, robot_size: float, step: float,
-                     floor_z: float = 0.0) -> np.ndarray:
-    """ground[iy, ix]: the height the robot stands at in each cell it can reach from the scene's
-    robot position, NaN elsewhere.  A cell's standing levels are the tops of its solids with nothing
-    in (top + step, top + robot_size); the robot moves to a 4-neighbour's level within `step` of
-    its own.  So a ramp is climbed and the platform at its top reached; a higher step is not."""
-    levels = [[z for z in row if z == z] for row in standing_levels(scene, geom, robot_size, step).tolist()]
-    w, h = geom.width, geom.height
-    ground = [math.nan] * (w * h)
-    ix, iy, inside = geom.index(np.array([scene.robot[0]]), np.array([scene.robot[1]]))
-    if inside[0]:
-        start = int(iy[0] * w + ix[0])
-        under = [z for z in levels[start] if z <= floor_z + step]
-        if under:
-            ground[start] = max(under)
-            queue = deque([start])
-            while queue:
-                c = queue.popleft()
-                z = ground[c]
-                cy, cx = divmod(c, w)
-                for nb in ((c + 1) if cx + 1 < w else -1, (c - 1) if cx > 0 else -1,
-                           (c + w) if cy + 1 < h else -1, (c - w) if cy > 0 else -1):
-                    if nb < 0 or ground[nb] == ground[nb]:   # outside, or reached already
-                        continue
-                    near = [zz for zz in levels[nb] if abs(zz - z) <= step]
-                    if near:
-                        ground[nb] = min(near, key=lambda zz: abs(zz - z))
-                        queue.append(nb)
-    return np.asarray(ground).reshape(h, w)
-
-
-def _shifted(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
-    """a moved by (dy, dx) cells, `fill` where nothing moved in (no wrap-around)."""
-    out = np.full_like(a, fill)
-    h, w = a.shape
-    out[max(dy, 0): h + min(dy, 0), max(dx, 0): w + min(dx, 0)] = a[max(-dy, 0): h - max(dy, 0),
-                                                                    max(-dx, 0): w - max(dx, 0)]
-    return out
-
-
-def grid_truths(scene: Scene, geom: tg.GridGeometry, obs: tg.SweepObservation, robot_size: float,
-                step: float, margin: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{'floor' | 'reachable': (truth classes, near-boundary mask)} and 'climbed': (mask of the
-    cells free only by climbing, i.e. reached but not free by truth_grid's rule, same mask)."""
-    floor_truth = tg.truth_classes(scene, geom, obs, robot_size, step)
-    near = near_boundary(scene, geom, robot_size, step, margin)
-    ground = reachable_ground(scene, geom, robot_size, step)
-    reached = np.isfinite(ground)
-    reach_truth = floor_truth.copy()
-    with np.errstate(invalid="ignore"):
-        seen = obs.z_min <= ground + step      # a beam came down to the ground it stands on
-    reach_truth[reached] = np.where(seen[reached], FREE, UNKNOWN)
-    # the reachable truth's own boundaries, besides the physical classes' ones: a class change or
-    # a jump of the ground by more than a step between cells within the margin
-    floor_phys = tg.physical_classes(scene, geom, robot_size, step)[0]
-    phys = floor_phys.copy()
-    phys[reached] = FREE
-    r = max(1, math.ceil(margin / geom.resolution - 1e-9))
-    near_reach = near.copy()
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            if dx or dy:
-                near_reach |= _shifted(phys, dy, dx, UNKNOWN) != phys
-                with np.errstate(invalid="ignore"):
-                    near_reach |= np.abs(_shifted(ground, dy, dx, np.nan) - ground) > step
-    climbed = reached & (floor_phys != FREE)
-    return {"floor": (floor_truth, near), "reachable": (reach_truth, near_reach),
-            "climbed": (climbed, near_reach)}
-
-
-def score_grid(truth: np.ndarray, near: np.ndarray, got: np.ndarray, kind: str, margin: float) -> GridJudgement:
-    judged = (truth != UNKNOWN) & ~near
-    conf = tg.confusion(np.where(judged, truth, UNKNOWN), np.where(judged, got, UNKNOWN))
-    conf[0, :] = 0     # cells not judged
-    scores = {}
-    for c, name in ((FREE, "free"), (OBSTACLE, "obstacle"), (NEGATIVE, "negative")):
-        scores[name] = ClassScore(name, int(conf[c, :].sum()), int(conf[1:, c].sum()), int(conf[c, c]))
-    return GridJudgement(kind, scores, int(judged.sum()), int(((truth != UNKNOWN) & near).sum()), conf, margin)
-
-
-def judge_grid(scene: Scene, hits: Hits, grid: dict, noise_scale: float) -> dict[str, GridJudgement]:
-    """Both truths ('floor', 'reachable') against the run's grid; the reachable one also scores
-    'climbed': the judged cells free only by climbing (ramps, platforms), as free's recall there."""
+def judge_grid(scene: Scene, hits: Hits, grid: dict, noise_scale: float) -> GridJudgement:
+    """The run's grid against truth_grid's reachable truth (the ground the robot reaches from its
+    position, the band over each cell's own ground), on the cells whose class the hits could
+    observe, at least max(5 cm, 2σ) from a class boundary."""
     classes = np.asarray(grid["classes"])
     geom = tg.GridGeometry(grid["origin"][0], grid["origin"][1], grid["resolution"], classes.shape[1], classes.shape[0])
     obs = tg.observe([{"points": hits.point, "origins": hits.origin}], geom)
-    margin = max(0.05, 2.0 * noise_scale * float(sigma_of_range(MAX_RANGE_M)))
-    truths = grid_truths(scene, geom, obs, grid["robot_size"], grid["step_height"], margin)
-    out = {kind: score_grid(truths[kind][0], truths[kind][1], classes, kind, margin) for kind in ("floor", "reachable")}
-    climbed, near = truths["climbed"]
-    reach_truth = truths["reachable"][0]
-    judged = climbed & (reach_truth == FREE) & ~near
-    n, correct = int(judged.sum()), int((judged & (classes == FREE)).sum())
-    out["reachable"].scores["climbed"] = ClassScore("climbed", n, correct, correct)
-    return out
+    truth = tg.reachable_truth(scene, geom, obs, grid["robot_size"], grid["step_height"], noise_scale=noise_scale)
+    score = truth.judge(classes)
+    scores = dict(score.scores)
+    judged = (truth.classes == FREE) & ~truth.near_boundary
+    with np.errstate(invalid="ignore"):
+        climbed = judged & (truth.ground > truth.robot_ground + grid["step_height"])
+    n, correct = int(climbed.sum()), int((climbed & (classes == FREE)).sum())
+    scores["climbed"] = tg.ClassScore(n, correct, correct)
+    return GridJudgement(scores, score.judged, score.excluded, score.confusion)
 
 
 # ======================================================================== points per beam
@@ -719,7 +578,7 @@ class RunJudgement:
     coverage: Coverage
     spurious: Spurious
     planes: PlanesJudgement
-    grid: dict[str, GridJudgement]
+    grid: GridJudgement
 
 
 def judge_run(out: str | Path, scene: Scene | str | Path | None = None, name: str = "",
@@ -751,18 +610,17 @@ PLANES_SHORT = ("planes counts a face's support in map blocks (min_inliers): a v
 SLOPE_SHORT = ("planes accepts blocks within epsilon (30 mm) and max_angle (15 deg) of a candidate, so at "
                "the foot of a 5-12 deg ramp a compromise plane through ramp and floor blocks can pass "
                "(now and then: it depends on the candidates drawn)")
-RAMPS_SHORT = ("projection2d takes the ground within step_height of floor_z = 0, so a ramp above that and "
-               "the platform it leads to are obstacles")
-FRINGE_SHORT = ("projection2d makes a cell free only on a floor hit in it (or floor lines within scan_gap "
-                "on both sides), truth_grid already where a beam passed through the floor band there: at "
-                "the fan's edges, in the shadow of low things and on the far floor those cells stay unknown")
 SYNC_SHORT = ("sync's tilt at each beam differs from the emulated PTU's (devsim's realistic world: "
               "the controller acts 10 +- 5 ms after a command, and moves by its own stepper physics, "
               "tests/test_ptu_physics.py): the error lies across the scan plane, about 1 mrad "
               "during the sweep and 2-5 mrad while the tilt moves to the sweep's start")
+GRID_SHORT = ("projection2d grows the ground over what the sweep saw: a platform whose ramp lies behind it is "
+              "not reached (seed 2: 0 of its 36 cells free, 34 called obstacle), and a few cells of a shelf "
+              "and a step seen a hit or two a cell stay unknown (seed 3: obstacle recall 0.945)")
+GRID_TODAY = 0.90            # negative precision and obstacle recall, seeds 0-4: 0.94-1.0
+GRID_CLIMBED_MIN_CELLS = 20  # the strict target also judges the climbed cells of a small platform
 POINTS_RMS_TODAY_MM = 7.0    # seeds 0-4 measure up to 5.6 mm (3-4.5 m)
 POINTS_P99_TODAY_MM = 25.0   # and up to 20 mm
-FREE_RECALL_TODAY = 0.85     # seeds 0-4 measure 0.87-0.96
 GRID_MIN_CELLS = 50          # a class's precision or recall over fewer judged cells is not judged
 
 
@@ -823,19 +681,17 @@ def checks(j: RunJudgement) -> list[Check]:
     out.append(Check("planes_false_elsewhere", float(len(set(p.false) - set(p.false_at_slopes))), 0.0, False,
                      "count", n=p.planes))
     out.append(Check("planes_false", float(len(p.false)), 0.0, False, "count", n=p.planes, known_short=SLOPE_SHORT))
-    for name, sc in j.grid["floor"].scores.items():
+    for name in ("free", "obstacle", "negative"):
+        sc = j.grid.scores[name]
+        short_p = GRID_SHORT if name == "negative" else ""
+        short_r = GRID_SHORT if name == "obstacle" else ""
         out.append(Check(f"grid_{name}_precision", _ratio(sc.correct, sc.predicted, GRID_MIN_CELLS), GRID_TARGET,
-                         True, n=sc.predicted))
-        short = FRINGE_SHORT if name == "free" else ""
+                         True, n=sc.predicted, known_short=short_p, today=GRID_TODAY if short_p else None))
         out.append(Check(f"grid_{name}_recall", _ratio(sc.correct, sc.truth, GRID_MIN_CELLS), GRID_TARGET, True,
-                         n=sc.truth, known_short=short, today=FREE_RECALL_TODAY if short else None))
-    reach = j.grid["reachable"].scores
-    out.append(Check("grid_reachable_climbed_free", _ratio(reach["climbed"].correct, reach["climbed"].truth,
-                                                           GRID_MIN_CELLS), GRID_TARGET, True,
-                     n=reach["climbed"].truth, known_short=RAMPS_SHORT))
-    ob = reach["obstacle"]
-    out.append(Check("grid_reachable_obstacle_precision", _ratio(ob.correct, ob.predicted, GRID_MIN_CELLS),
-                     GRID_TARGET, True, n=ob.predicted, known_short=RAMPS_SHORT))
+                         n=sc.truth, known_short=short_r, today=GRID_TODAY if short_r else None))
+    up = j.grid.scores["climbed"]
+    out.append(Check("grid_climbed_free_recall", _ratio(up.correct, up.truth, GRID_MIN_CELLS), GRID_TARGET, True,
+                     n=up.truth))
     return out
 
 

@@ -15,6 +15,9 @@ from .png import add_legend, text_width, write_png
 
 UNKNOWN, FREE, OBSTACLE, NEGATIVE = 0, 1, 2, 3
 CLASS_NAMES = ("unknown", "free", "obstacle", "negative obstacle")
+# nav_grid_t.status: OK and NO_POSE are grids to use; NO_GROUND and OFF_MAP are all unknown, with the reason
+STATUS_OK, STATUS_NO_POSE, STATUS_NO_GROUND, STATUS_OFF_MAP = 0, 1, 2, 3
+STATUS_NAMES = ("ok", "no pose", "no ground at the robot", "robot off the map")
 CLASS_COLOURS = np.array([(150, 150, 150), (250, 250, 250), (200, 40, 40), (40, 90, 220)], dtype=np.uint8)
 # map_server's trinary values: free 254, occupied 0, unknown 205.
 PGM_VALUES = np.array([205, 254, 0, 0], dtype=np.uint8)
@@ -37,10 +40,24 @@ class NavGrid:
     utime: int
     snapshot_seq: int
     mrpt_gridmap: bytes          # MRPT's serialization, inflated
+    status: int = STATUS_OK      # nav_grid_t.STATUS_*
+    status_detail: str = ""
+    robot_xy: tuple[float, float] | None = None  # the pose the ground was grown from
+    ground_z: float = math.nan   # the height the robot stands at
+    max_slope_deg: float = math.nan
 
     @property
     def counts(self) -> list[int]:
         return [int((self.classes == c).sum()) for c in range(4)]
+
+    @property
+    def usable(self) -> bool:
+        """False for a grid made for a pose where the robot cannot stand (all unknown)."""
+        return self.status in (STATUS_OK, STATUS_NO_POSE)
+
+    @property
+    def status_name(self) -> str:
+        return STATUS_NAMES[self.status]
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         return int(math.floor((x - self.x_min) / self.resolution)), int(math.floor((y - self.y_min) / self.resolution))
@@ -75,9 +92,14 @@ def decode_nav_grid(msg) -> NavGrid:
     classes = np.frombuffer(raw, dtype=np.int8).reshape(msg.height, msg.width).copy()
     if classes.min() < 0 or classes.max() > 3:
         raise NavGridError("nav_grid: class value out of range")
+    if not 0 <= msg.status < len(STATUS_NAMES):
+        raise NavGridError(f"nav_grid: unknown status {msg.status}")
+    pose = (float(msg.robot_x_m), float(msg.robot_y_m))
     return NavGrid(classes, float(msg.resolution_m), float(msg.x_min_m), float(msg.y_min_m),
                    float(msg.robot_size_m), float(msg.step_height_m), int(msg.utime), int(msg.snapshot_seq),
-                   _inflate(msg.mrpt_gridmap, msg.encoding))
+                   _inflate(msg.mrpt_gridmap, msg.encoding), int(msg.status), str(msg.status_detail),
+                   pose if all(math.isfinite(v) for v in pose) else None, float(msg.ground_z_m),
+                   float(msg.max_slope_deg))
 
 
 # ------------------------------------------------------------------------------ image writers
@@ -153,11 +175,17 @@ def write_nav_files(grid: NavGrid, out_dir: str | Path) -> dict[str, Path]:
         "free_thresh: 0.196\n"
         "mode: trinary\n"
         f"# tiltmap: robot_size {grid.robot_size:.3f} m, step_height {grid.step_height:.3f} m, "
-        f"snapshot {grid.snapshot_seq}; nav_classes.pgm: 0 unknown, 1 free, 2 obstacle, 3 negative obstacle\n")
+        f"snapshot {grid.snapshot_seq}; nav_classes.pgm: 0 unknown, 1 free, 2 obstacle, 3 negative obstacle\n"
+        f"# tiltmap: status {grid.status_name}{': ' + grid.status_detail if grid.status_detail else ''}; "
+        f"ground {grid.ground_z:.3f} m"
+        + (f" at ({grid.robot_xy[0]:.3f}, {grid.robot_xy[1]:.3f})" if grid.robot_xy else "")
+        + (f", max_slope {grid.max_slope_deg:.1f} deg" if math.isfinite(grid.max_slope_deg) else "") + "\n")
     counts = grid.counts
     entries = [(f"{CLASS_NAMES[c]} {counts[c]}", tuple(int(v) for v in CLASS_COLOURS[c])) for c in (1, 2, 3, 0)]
     entries.append((f"robot {grid.robot_size:.2f} m step {grid.step_height:.2f} m cell {grid.resolution:.2f} m",
                     (255, 255, 255)))
+    if not grid.usable:  # an error grid says so on its picture too
+        entries.append((f"no grid: {grid.status_name}", (255, 255, 255)))
     write_png(paths["nav_grid.png"], legend_picture(class_picture(grid.classes), entries))
     return paths
 

@@ -10,12 +10,12 @@ error in one is caught by the other instead of cancelling out.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from .jsonfile import read_json
 
 LABELS = ("floor", "wall", "ceiling", "table", "obstacle", "other")
 
@@ -29,6 +29,53 @@ SENSOR_BACK_M, SENSOR_UP_M = 0.050, 0.100
 
 class SceneError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class Mount:
+    """How the real rig deviates from the drawing (scenes/README.md, `mount`): the truth the
+    simulator applies and sync does not know.  All zero is the nominal rig.
+
+    laser_offset: the scan centre from its nominal place (50 mm back, 100 mm up), in the tilted
+        head's frame (x forward, y left along the tilt axis, z up), m;
+    laser_rpy: the laser's mounting angles about its scan centre, R = Rz(yaw)·Ry(pitch)·Rx(roll)
+        in the head's frame (the boxes' convention), rad;
+    tilt_zero, pan_zero: encoder zero errors: the true angle is the reported one plus this, rad;
+    laser_time_offset: a reading is taken this long after the time its stamp gives it, s."""
+    laser_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    laser_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tilt_zero: float = 0.0
+    pan_zero: float = 0.0
+    laser_time_offset: float = 0.0
+
+    @property
+    def nominal(self) -> bool:
+        return (not any(self.laser_offset) and not any(self.laser_rpy) and self.tilt_zero == 0
+                and self.pan_zero == 0 and self.laser_time_offset == 0)
+
+    @property
+    def geometric_nominal(self) -> bool:
+        """No offset and no mounting angle: the beam geometry on the bracket is the drawing's."""
+        return not any(self.laser_offset) and not any(self.laser_rpy)
+
+    def true_pan_tilt(self, pan_tilt_at):
+        """Wraps pan_tilt_at(times) -> (pan, tilt), the unit's reported state at sim times, into
+        the state the laser's readings really saw: each reading is taken laser_time_offset after
+        its nominal instant, and the axes stand at the reported angle plus their zero error."""
+        if self.tilt_zero == 0 and self.pan_zero == 0 and self.laser_time_offset == 0:
+            return pan_tilt_at
+
+        def wrapped(times):
+            pan, tilt = pan_tilt_at(np.asarray(times, dtype=float) + self.laser_time_offset)
+            return np.asarray(pan) + self.pan_zero, np.asarray(tilt) + self.tilt_zero
+        return wrapped
+
+    def as_fields(self) -> dict:
+        """The scene's `mount` fields (mm, degrees, ms)."""
+        return {"laser_offset_mm": [v * 1e3 for v in self.laser_offset],
+                "laser_rpy_deg": [math.degrees(v) for v in self.laser_rpy],
+                "tilt_zero_deg": math.degrees(self.tilt_zero), "pan_zero_deg": math.degrees(self.pan_zero),
+                "laser_time_offset_ms": self.laser_time_offset * 1e3}
 
 
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -106,17 +153,13 @@ class Scene:
     description: str = ""
     path: Path | None = None
     raw: dict = field(default_factory=dict)
+    mount: Mount = field(default_factory=Mount)   # the rig's true deviations (zero: nominal)
 
     # ---------------------------------------------------------------- loading
     @classmethod
     def load(cls, path: str | Path) -> "Scene":
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except OSError as e:
-            raise SceneError(f"scene {path}: cannot read: {e}") from e
-        except json.JSONDecodeError as e:
-            raise SceneError(f"scene {path}: not valid JSON: {e}") from e
+        data = read_json(path, SceneError, "scene")
         scene = cls.from_dict(data, origin=str(path))
         scene.path = path
         return scene
@@ -155,6 +198,14 @@ class Scene:
         h0 = number(mount["h0"], "mount.h0")
         if h0 <= 0:
             fail("mount.h0 must be positive")
+        deviations = {}
+        for key, scale in (("laser_offset_mm", 1e-3), ("laser_rpy_deg", math.pi / 180)):
+            if key in mount:
+                deviations[key[:key.rindex("_")]] = tuple(float(v) * scale for v in vector(mount[key], f"mount.{key}"))
+        for key, scale in (("tilt_zero_deg", math.pi / 180), ("pan_zero_deg", math.pi / 180),
+                           ("laser_time_offset_ms", 1e-3)):
+            if key in mount:
+                deviations[key[:key.rindex("_")]] = number(mount[key], f"mount.{key}") * scale
         if not isinstance(data["boxes"], list) or not data["boxes"]:
             fail("'boxes' must be a non-empty list")
         boxes = []
@@ -185,7 +236,7 @@ class Scene:
                 fail(f"{where}: visible_until_s must be after visible_from_s")
             boxes.append(Box(name, center, size, rotation_rpy(r, p, y), label, t_from, t_until))
         return cls(name=str(data.get("name", "scene")), boxes=boxes, robot=(rx, ry, rt), h0=h0,
-                   description=str(data.get("description", "")), raw=data)
+                   description=str(data.get("description", "")), raw=data, mount=Mount(**deviations))
 
     def visible_boxes(self, t: float | None = None) -> list[Box]:
         return [b for b in self.boxes if b.visible(t)]
@@ -305,11 +356,14 @@ def beam_angle(step: np.ndarray | int, upside_down: bool = False) -> np.ndarray:
 
 def beam_origin_and_direction(pan: np.ndarray | float, tilt: np.ndarray | float, step: np.ndarray | int,
                               robot: tuple[float, float, float] = (0.0, 0.0, 0.0), h0: float = 1.0,
-                              upside_down: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                              upside_down: bool = False, mount: Mount | None = None
+                              ) -> tuple[np.ndarray, np.ndarray]:
     """World origin and unit direction of the beam at `step` for a pan-tilt at (pan, tilt) rad
-    (arrays broadcast).  Plain rotations: the head turns by robot heading + pan about z, then tilts
-    about its y axis (positive tilt looks up); the sensor's scan centre is 50 mm behind and 100 mm
-    above the tilt axis in the tilted head; the beam lies in the sensor's scan plane at angle L."""
+    (arrays broadcast): the true pan and tilt, encoder zero errors already added (see
+    `Mount.true_pan_tilt`).  Plain rotations: the head turns by robot heading + pan about z, then
+    tilts about its y axis (positive tilt looks up); the sensor's scan centre is 50 mm behind and
+    100 mm above the tilt axis in the tilted head (plus `mount.laser_offset`); the beam lies in the
+    sensor's scan plane at angle L, that plane turned by `mount.laser_rpy` about the scan centre."""
     pan, tilt, L = np.broadcast_arrays(np.asarray(pan, dtype=float), np.asarray(tilt, dtype=float),
                                        beam_angle(step, upside_down))
     yaw = robot[2] + pan
@@ -323,9 +377,16 @@ def beam_origin_and_direction(pan: np.ndarray | float, tilt: np.ndarray | float,
         return np.stack([x * cy - y * sy, x * sy + y * cy, z], axis=-1)
 
     zero = np.zeros_like(L)
-    origin = head_to_world((zero - SENSOR_BACK_M, zero, zero + SENSOR_UP_M))
+    if mount is None or mount.geometric_nominal:
+        origin = head_to_world((zero - SENSOR_BACK_M, zero, zero + SENSOR_UP_M))
+        direction = head_to_world((np.cos(L), np.sin(L), zero))
+    else:
+        dx, dy, dz = mount.laser_offset
+        origin = head_to_world((zero - SENSOR_BACK_M + dx, zero + dy, zero + SENSOR_UP_M + dz))
+        r = rotation_rpy(*mount.laser_rpy)          # the laser's own axes in the head's frame
+        beam = np.stack([np.cos(L), np.sin(L), zero], axis=-1) @ r.T
+        direction = head_to_world((beam[..., 0], beam[..., 1], beam[..., 2]))
     origin = origin + np.array([robot[0], robot[1], h0])
-    direction = head_to_world((np.cos(L), np.sin(L), zero))
     return origin, direction
 
 

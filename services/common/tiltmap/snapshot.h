@@ -27,4 +27,8 @@ void encode_snapshot(const tiltmap_lcm::mls_block_list_t& body, tiltmap_lcm::mls
 // non-negative, the cell size is positive and finite.  Throws SnapshotError with the reason.
 tiltmap_lcm::mls_block_list_t decode_snapshot(const tiltmap_lcm::mls_snapshot_t& snapshot);
 
+// decode_snapshot's checks on a body decoded some other way (a consumer that inflates into its own
+// buffers); throws SnapshotError with the reason.
+void check_snapshot_body(const tiltmap_lcm::mls_block_list_t& body);
+
 }  // namespace tiltmap

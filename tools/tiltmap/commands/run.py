@@ -20,6 +20,12 @@ def register(sub) -> None:
     p.add_argument("--sweeps", type=int, default=1, help="number of sweeps")
     p.add_argument("--noise-scale", type=float, default=1.0, help="sensor noise factor (0 = exact ranges)")
     p.add_argument("--seed", type=int, default=1, help="simulator seed")
+    p.add_argument("--noise-model", metavar="FILE|NAME",
+                   help="the simulated laser's noise and error codes: a `tiltmap characterize` noise_model.json "
+                        "or a built-in name (devsim --noise-model; default: the realistic world's urg04lx)")
+    p.add_argument("--calibration", metavar="FILE",
+                   help="a `tiltmap calibrate` calibration.json for sync (sync --calibration): the rig's "
+                        "mounting angles, offsets, encoder zeros and clock offset (docs/calibration.md)")
     p.add_argument("--hardware", action="store_true",
                    help="the real devices instead of the simulator: the ports of --config FILE (the file "
                         "`tiltmap probe --write FILE` writes), else tools/services.hardware.toml's "
@@ -63,6 +69,21 @@ def main(args: argparse.Namespace) -> int:
         params["scene"] = variables["scene"]
     config = Path(args.config) if args.config else (
         pipeline.HARDWARE_CONFIG if args.hardware else pipeline.DEFAULT_CONFIG)
+    overrides = list(args.set)
+    if args.noise_model:
+        try:
+            overrides.insert(0, noise_model_override(config, args.noise_model, args.hardware))
+        except ValueError as e:
+            print(f"tiltmap run: {e}", file=sys.stderr)
+            return 2
+
+    if args.calibration:
+        try:
+            overrides.insert(0, calibration_override(config, args.calibration))
+        except ValueError as e:
+            print(f"tiltmap run: {e}", file=sys.stderr)
+            return 2
+        params["calibration"] = str(Path(args.calibration).resolve())
 
     def feed(session: pipeline.Session) -> None:
         t0 = time.monotonic()
@@ -70,5 +91,47 @@ def main(args: argparse.Namespace) -> int:
                             args.tilt_end, args.tilt_inc, args.sweep_timeout)
         session.timings["sweeps_s"] = time.monotonic() - t0
 
-    return pipeline.run_session("run", out, feed, config=config, overrides=args.set, variables=variables,
+    return pipeline.run_session("run", out, feed, config=config, overrides=overrides, variables=variables,
                                 lcm_url=args.lcm_url, params=params)
+
+
+def noise_model_override(config: Path, spec: str, hardware: bool) -> str:
+    """`--set devsim.command=...` that appends --noise-model to the service file's devsim command (a
+    later --set devsim.command still wins).  The model is loaded once here, so a bad file is refused
+    before anything starts."""
+    import json
+    import tomllib
+
+    from ..devsim.physics import NOISE_MODELS, NoiseModel, NoiseModelError
+    if hardware:
+        raise ValueError("--noise-model is for the simulated devices, not --hardware")
+    if spec not in NOISE_MODELS:
+        try:
+            NoiseModel.load(spec)
+        except NoiseModelError as e:
+            raise ValueError(str(e)) from None
+        spec = str(Path(spec).resolve())
+    try:
+        command = tomllib.loads(config.read_text())["devsim"]["command"]
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{config}: no devsim command to give --noise-model to ({e})") from None
+    return "devsim.command=" + json.dumps(f"{command} --noise-model {json.dumps(spec)}")
+
+
+def calibration_override(config: Path, path: str) -> str:
+    """`--set sync.command=...` that appends --calibration to the service file's sync command.  The
+    file is checked here as sync checks it (tiltmap.calibrate.load_calibration), so a bad one is
+    refused before anything starts; sync refuses it again on its own."""
+    import json
+    import tomllib
+
+    from ..calibrate import CalibrationError, load_calibration
+    try:
+        load_calibration(path)
+    except CalibrationError as e:
+        raise ValueError(str(e)) from None
+    try:
+        command = tomllib.loads(config.read_text())["sync"]["command"]
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{config}: no sync command to give --calibration to ({e})") from None
+    return "sync.command=" + json.dumps(f"{command} --calibration {json.dumps(str(Path(path).resolve()))}")

@@ -29,14 +29,20 @@ from .stepper import DEFAULT_TICK_S, StepperAxis
 SCAN_HZ = 10.0
 
 
-def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_inc_deg: float,
-                pan_deg: float, noise_scale: float, rng: np.random.Generator,
-                continuous: bool = False, t_start: float = 0.0, base_speed_deg_s: float = 12.857,
-                accel_deg_s2: float = 102.86, upside_down: bool = False,
-                tick_s: float = DEFAULT_TICK_S, clock_drift_ppm: float = 0.0,
-                period_jitter_ms: float = 0.0, period_rng: np.random.Generator | None = None,
-                period_lock_revs: float = math.inf):
-    """Yields, per revolution: (scan start sim time, points, origins per point, variance, dt_s)."""
+def sweep_readings(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_inc_deg: float,
+                   pan_deg: float, noise_scale: float, rng: np.random.Generator,
+                   continuous: bool = False, t_start: float = 0.0, base_speed_deg_s: float = 12.857,
+                   accel_deg_s2: float = 102.86, upside_down: bool = False,
+                   tick_s: float = DEFAULT_TICK_S, clock_drift_ppm: float = 0.0,
+                   period_jitter_ms: float = 0.0, period_rng: np.random.Generator | None = None,
+                   period_lock_revs: float = math.inf):
+    """Yields, per revolution, what the laser and the unit report: (scan start sim time, dt_s of
+    every step 44..725, the unit's reported pan (rad), its reported tilt at each reading's nominal
+    instant (rad), the measured range (m, rounded to 1 mm with noise; inf where nothing was hit)).
+
+    The ranges are measured with the scene's true mount (scene.Mount): the beam placed by the true
+    pan and tilt (zero errors added) at the reading's true instant (laser_time_offset after its
+    nominal one) and by the laser's true pose on the bracket."""
     steps = np.arange(FIRST_STEP, LAST_STEP + 1)
     period = 1.0 / SCAN_HZ / (1.0 + clock_drift_ppm * 1e-6)       # nominal, host seconds
     revs = Revolutions(0.0, period * 1000.0, period_jitter_ms, period_rng, period_lock_revs)
@@ -53,21 +59,42 @@ def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_in
         # every revolution that starts before the move ends
         n = revs.first_at_or_after(duration * 1000.0 + 2e-9 * period * 1000.0)
     sign = 1.0 if span >= 0 else -1.0
+    pan = math.radians(pan_deg)
+
+    def tilt_at(times):
+        if continuous:
+            return np.radians(axis.positions(times))
+        return np.full(len(times), math.radians(tilt_init_deg + sign * k * tilt_inc_deg))
+    true_pan_tilt = scene.mount.true_pan_tilt(lambda times: (np.full(len(times), pan), tilt_at(times)))
     for k in range(n):
         ts = t_start + revs.start(k) / 1000.0
         dt = steps * (revs.period(k) / 1000.0 / STEPS_PER_REV)
-        if continuous:
-            tilt = np.radians(axis.positions(ts + dt))
+        tilt = tilt_at(ts + dt)
+        if scene.mount.nominal:
+            o, d = beam_origin_and_direction(pan, tilt, steps, scene.robot, scene.h0, upside_down)
         else:
-            tilt = np.full(len(steps), math.radians(tilt_init_deg + sign * k * tilt_inc_deg))
-        o, d = beam_origin_and_direction(math.radians(pan_deg), tilt, steps, scene.robot, scene.h0,
-                                         upside_down)
+            true_pan, true_tilt = true_pan_tilt(ts + dt)
+            o, d = beam_origin_and_direction(true_pan, true_tilt, steps, scene.robot, scene.h0,
+                                             upside_down, scene.mount)
         r = scene.raycast(o, d, ts + period / 2, MAX_RANGE_M * 1.2)
         hit = np.isfinite(r)
         if noise_scale > 0:
             sig = sigma_of_range(np.where(hit, r, 0.0)) * noise_scale
             r = np.where(hit, np.rint((r + rng.normal(0.0, 1.0, len(r)) * sig) * 1000) / 1000, r)
-        ok = hit & (r >= MIN_RANGE_M) & (r <= MAX_RANGE_M)
+        yield ts, dt, pan, tilt, r
+
+
+def sweep_scans(scene: Scene, tilt_init_deg: float, tilt_end_deg: float, tilt_inc_deg: float,
+                pan_deg: float, noise_scale: float, rng: np.random.Generator, upside_down: bool = False,
+                **options):
+    """Yields, per revolution: (scan start sim time, points, origins per point, variance, dt_s).
+    The points are placed as a sync that knows only the nominal mount places them: from the
+    reported pan and tilt at each reading's nominal instant (for a nominal scene, the truth)."""
+    steps = np.arange(FIRST_STEP, LAST_STEP + 1)
+    for ts, dt, pan, tilt, r in sweep_readings(scene, tilt_init_deg, tilt_end_deg, tilt_inc_deg, pan_deg,
+                                               noise_scale, rng, upside_down=upside_down, **options):
+        o, d = beam_origin_and_direction(pan, tilt, steps, scene.robot, scene.h0, upside_down)
+        ok = np.isfinite(r) & (r >= MIN_RANGE_M) & (r <= MAX_RANGE_M)
         yield ts, o[ok] + d[ok] * r[ok, None], o[ok], sigma_of_range(r[ok]) ** 2, dt[ok]
 
 

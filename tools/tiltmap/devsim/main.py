@@ -18,7 +18,7 @@ from tiltmap_lcm import pose2d_t, sim_scan_truth_t
 
 from .clock import DeviceClock, SimClock
 from .link import PlugSchedule, PtyLink
-from .physics import LaserPhysics
+from .physics import NOISE_MODELS, LaserPhysics, NoiseModelError, noise_model
 from .ptu import ARCSEC_PER_STEP, PtuEmulator, PtuModel
 from .urg import UrgEmulator, UrgFaults
 
@@ -77,6 +77,10 @@ WORLDS = {
 }
 
 
+# The laser's noise model in each world unless --noise-model says otherwise (physics.NOISE_MODELS)
+WORLD_NOISE_MODELS = {"ideal": "datasheet", "realistic": "urg04lx"}
+
+
 def resolve_world(args: argparse.Namespace) -> dict:
     """Fills every world option not given on the command line from the chosen world (drawing
     the random ones from the seed); returns {option: value} as used."""
@@ -104,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-scale", type=float, default=1.0,
                    help="range noise as a multiple of sigma = max(10 mm, 1%%); 0 = exact")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise-model", metavar="FILE|NAME", default=None,
+                   help="the laser's range noise and error codes: a file written by `tiltmap characterize` "
+                        f"(noise_model.json) or one of {', '.join(sorted(NOISE_MODELS))}; default from the "
+                        "world (realistic: urg04lx, the datasheet's sigma with a real unit's dropouts and "
+                        "end beams; ideal: datasheet, no error codes)")
     # the last of --realistic / --ideal given wins, so that a command line asking for one (such
     # as tools/services.toml's) can be overridden by appending the other
     w = p.add_argument_group("world")
@@ -254,11 +263,17 @@ def main(argv: list[str] | None = None) -> int:
     world = resolve_world(args)
     try:
         scene = Scene.load(args.scene)
-    except SceneError as e:
+        args.model = noise_model(args.noise_model, WORLD_NOISE_MODELS[args.world])
+    except (SceneError, NoiseModelError) as e:
         print(f"devsim: {e}", file=sys.stderr)
         return 2
     if not args.emit_points and not (args.laser_link or args.ptu_link):
         print("devsim: give --laser-link and/or --ptu-link (or --emit-points)", file=sys.stderr)
+        return 2
+    if args.emit_points and args.noise_model is not None:
+        # direct mode keeps the datasheet's sigma and no error codes: the map's accuracy tests and
+        # golden digests feed on it (docs/characterize.md)
+        print("devsim: --noise-model applies to the emulated devices, not to --emit-points", file=sys.stderr)
         return 2
     if args.emit_points and not (args.tilt_inc > 0 and args.sweeps >= 0):
         print("devsim: --tilt-inc must be > 0", file=sys.stderr)
@@ -275,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     service = Service("devsim", config)
     clock = SimClock()
     service.detail = f"scene {scene.name}, {args.world} world"
-    service.log.info(f"{args.world} world: " + ", ".join(f"{k} {v:g}" for k, v in world.items()))
+    service.log.info(f"{args.world} world: " + ", ".join(f"{k} {v:g}" for k, v in world.items())
+                     + f", noise model {args.model.name}")
 
     # ROBOT_POSE: the scene's robot, static, at pose_hz
     def publish_pose():
@@ -319,8 +335,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.laser_link:
         laser_link = PtyLink(args.laser_link)
         links.append(laser_link)
-        physics = LaserPhysics(scene, ptu.pan_tilt_at, args.noise_scale, args.seed,
-                               args.laser_upside_down)
+        # the scene's encoder zeros and laser clock offset act on what the readings saw, not on
+        # what the unit reports (scene.Mount.true_pan_tilt)
+        physics = LaserPhysics(scene, scene.mount.true_pan_tilt(ptu.pan_tilt_at), args.noise_scale,
+                               args.seed, args.laser_upside_down, args.model)
         faults = UrgFaults(args.corrupt_rate, args.drop_rate, args.laser_stall, args.jitter_ms)
         # SIM_TRUTH is built and published by a thread of its own, once the frame's bytes are out
         # (its serial jitter past): encoding a scan's beams holds the interpreter for about half
