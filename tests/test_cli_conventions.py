@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from pathlib import Path
 import tomllib
 from argparse import Namespace
 
@@ -174,3 +175,17 @@ def test_tiltmap_version_and_help():
     assert r.returncode == 0 and r.stdout == f"tiltmap {VERSION}\n"
     r = run([paths.REPO / "tiltmap", "--help"])
     assert r.returncode == 0 and "probe" in r.stdout and "--version" in r.stdout
+
+
+@pytest.mark.parametrize("argv", [["tiltmap-nav-offline"], ["tiltmap-example-nav-grid-consumer"],
+                                  [sys.executable, "tools/examples/nav_grid_consumer.py"]],
+                         ids=["nav-offline", "example-cxx", "example-py"])
+def test_the_tools_and_examples_answer_help_and_version(argv):
+    """The programs that are not services (an offline tool, the NAV_GRID consumer examples) keep the
+    same conventions: --help exits 0 with a usage line, --version prints the project's version."""
+    cmd = [str(paths.binary(argv[0]))] if len(argv) == 1 else [argv[0], str(paths.REPO / argv[1])]
+    name = Path(cmd[-1]).name
+    r = run([*cmd, "--version"])
+    assert r.returncode == 0 and r.stdout == f"{name} {VERSION}\n", r
+    r = run([*cmd, "--help"])
+    assert r.returncode == 0 and "usage:" in r.stdout, r

@@ -3,3 +3,5 @@
 # needs to read the grid.
 add_executable(tiltmap-example-nav-grid-consumer nav_grid_consumer.cc)
 target_link_libraries(tiltmap-example-nav-grid-consumer PRIVATE tiltmap_lcm ZLIB::ZLIB)
+# --version prints the project's version (read from pyproject.toml by the root CMakeLists.txt).
+target_compile_definitions(tiltmap-example-nav-grid-consumer PRIVATE TILTMAP_VERSION="${TILTMAP_VERSION}")

@@ -36,6 +36,10 @@
 
 using tiltmap_lcm::nav_grid_t;
 
+#ifndef TILTMAP_VERSION
+#define TILTMAP_VERSION "unknown"
+#endif
+
 namespace {
 
 const char* const CLASS_NAMES[4] = {"unknown", "free", "obstacle", "negative_obstacle"};
@@ -239,7 +243,7 @@ struct Consumer {
 void usage(FILE* to) {
   std::fprintf(to,
                "usage: tiltmap-example-nav-grid-consumer [--lcm-url URL] [--channel NAV_GRID] [--goal X Y]\n"
-               "                                         [--start X Y] [--through-unknown] [--once]\n"
+               "                                         [--start X Y] [--through-unknown] [--once] [--version]\n"
                "Reads NAV_GRID, prints a summary of each grid and a shortest 8-connected path over its free\n"
                "cells from the grid's robot pose (or --start) to --goal (m, map frame). --lcm-url defaults to\n"
                "$LCM_DEFAULT_URL. --through-unknown lets the path cross unknown cells (never obstacles or\n"
@@ -269,6 +273,9 @@ int main(int argc, char** argv) {
       };
       if (a == "--help" || a == "-h") {
         usage(stdout);
+        return 0;
+      } else if (a == "--version") {
+        std::printf("tiltmap-example-nav-grid-consumer %s\n", TILTMAP_VERSION);
         return 0;
       } else if (a == "--once") {
         once = true;

@@ -174,6 +174,15 @@ def plan(msg, classes, start_xy, goal_xy, through_unknown=False) -> bool:
     return True
 
 
+def _version() -> str:
+    """The installed tiltmap's version (the project is installed into its venv), else unknown."""
+    try:
+        from importlib.metadata import version
+        return version("tiltmap")
+    except Exception:  # noqa: BLE001 - a copy of this file outside the project has none
+        return "unknown"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lcm-url", default=None, help="LCM URL (default: $LCM_DEFAULT_URL, else LCM's own default)")
@@ -184,6 +193,7 @@ def main(argv=None) -> int:
     ap.add_argument("--through-unknown", action="store_true",
                     help="let the path cross unknown cells too (never obstacles or drops)")
     ap.add_argument("--once", action="store_true", help="exit after the first grid (exit code: see above)")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     args = ap.parse_args(argv)
 
     lc = lcm.LCM(args.lcm_url) if args.lcm_url else lcm.LCM()   # no URL: LCM reads $LCM_DEFAULT_URL

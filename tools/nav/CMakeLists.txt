@@ -10,6 +10,7 @@ target_compile_definitions(tiltmap_nav PRIVATE TILTMAP_NAV_INI_DIR="${CMAKE_CURR
 
 add_executable(tiltmap-nav-offline nav_offline.cc)
 target_link_libraries(tiltmap-nav-offline PRIVATE tiltmap_nav)
+target_compile_definitions(tiltmap-nav-offline PRIVATE TILTMAP_VERSION="${TILTMAP_VERSION}")
 
 add_executable(tiltmap-nav main.cc)
 target_link_libraries(tiltmap-nav PRIVATE tiltmap_nav tiltmap_projection2d tiltmap_common)

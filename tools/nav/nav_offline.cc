@@ -18,12 +18,26 @@
 
 #include "nav_core.h"
 
+#ifndef TILTMAP_VERSION
+#define TILTMAP_VERSION "unknown"
+#endif
+
 namespace tn = tiltmap::nav;
 
 int main(int argc, char** argv) {
+  const char* usage = "usage: tiltmap-nav-offline GRIDMAP [--cells OUT] [--start X Y TH] [--goal X Y] "
+                      "[--robot-radius R] [--unknown-is-obstacle] [--max-speed V] [--ini REACTIVE.ini]\n"
+                      "       tiltmap-nav-offline --help | --version\n";
+  if (argc >= 2 && std::strcmp(argv[1], "--help") == 0) {
+    std::fputs(usage, stdout);
+    return 0;
+  }
+  if (argc >= 2 && std::strcmp(argv[1], "--version") == 0) {
+    std::printf("tiltmap-nav-offline %s\n", TILTMAP_VERSION);
+    return 0;
+  }
   if (argc < 2) {
-    std::fprintf(stderr, "usage: tiltmap-nav-offline GRIDMAP [--cells OUT] [--start X Y TH] [--goal X Y] "
-                         "[--robot-radius R] [--unknown-is-obstacle] [--max-speed V] [--ini REACTIVE.ini]\n");
+    std::fputs(usage, stderr);
     return 2;
   }
   tn::NavParams params;
