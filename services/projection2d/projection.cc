@@ -462,7 +462,7 @@ class Reachability {
   void push(int cell, int block, int parent, float z) { s_.queue.push_back({cell, block, parent, z}); }
   void start();
   void grow(size_t from);
-  void expand(int n, float z, size_t from, int hops);
+  void expand(int n, float z, size_t from, int hops, bool levels_only = false);
   bool islands() const;
   float stack_top(int n, float z) const;
   void cross_unseen();
@@ -915,6 +915,10 @@ void Reachability::grow(size_t from) {
     if (nd.block < 0 && !(state[l] & kFootprint) && zmin[l] < z - kGrazeBelow) {
       if (!(state[l] & (kStandLevel | kStandGraze | kBlocked | kRim | kSink))) ground[l] = z;
       state[l] |= kSink;
+      // ... but a neighbour's own level within a step is still ground: a far floor that sync's
+      // tilt error put a centimetre or two below the level carried (its beams pass below it too).
+      // Over an edge no such level lies beside the shadow.
+      for (int off : nbr) expand(l + off, z, head, 0, true);
       continue;
     }
     // A place to stand: the cell keeps the one nearest the robot's ground (a bridge over a floor);
@@ -937,8 +941,9 @@ void Reachability::grow(size_t from) {
 // z + step and nothing of it reaches into the band, across it: up to kShadowHops cells seen only
 // above the band (the shadow of something tall), kUnseenHops never seen at all.  Ground the
 // sensor saw apart from the rest (beyond a cabinet's shadow, under a shelf seen through its end)
-// is still reached; the floor beyond a wall is not (the wall is in the band).
-void Reachability::expand(int n, float z, size_t from, int hops) {
+// is still reached; the floor beyond a wall is not (the wall is in the band).  With levels_only, only
+// its levels (from a cell whose beams went below the level carried).
+void Reachability::expand(int n, float z, size_t from, int hops, bool levels_only) {
   auto* blocks = s_.blocks.data();
   const int* start = s_.cell_start.data();
   const float zm = s_.zmin[n], step = step_;
@@ -963,7 +968,7 @@ void Reachability::expand(int n, float z, size_t from, int hops) {
       push(n, i, me, b.top);
     }
   }
-  if (level_near) return;
+  if (level_near || levels_only) return;
   if (zm >= z - step_ && zm <= z + step_) {
     if (s_.seen_grazing[n]) return;
     s_.seen_grazing[n] = 1;

@@ -29,8 +29,8 @@
 //     with blocks stacked on it less than a step apart only when the stack's top is within a step
 //     too: a riser hit by several scan lines is a face, not a stair); else
 //     through the neighbour at z when its beams came down to within a step of z without a hit,
-//     unless they went more than 1 cm below z (then it may be over an edge: the ground stops
-//     there); else across it when nothing of it was seen at or below z + step and nothing of it
+//     unless they went more than 1 cm below z (then it may be over an edge: the carried ground
+//     stops there, a neighbour's own level within a step is still reached from it); else across it when nothing of it was seen at or below z + step and nothing of it
 //     reaches into the band (8 cells never seen, 40 seen only above: the shadow of something
 //     tall).  A level reached with something in its band is an obstacle, one with a beam more than
 //     a step below it in the cell is a rim (a drop); neither spreads the ground.  A cell reached
