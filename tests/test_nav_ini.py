@@ -100,9 +100,11 @@ def test_diffdrive_ini_drives_the_simulated_robot_through_the_office(bus, office
     assert path.found, bus.log_of(nav)[-2000:]
     radius = path.robot_radius_m
     assert radius == pytest.approx(0.20)  # the .ini's RobotModel_circular_shape_radius, not the toml's
+    # The drive runs in simulated time as fast as the CPU allows: 3-10 s alone, but the diff-drive
+    # PTGs are costly and under make test's full load one drive was still 0.5 m short after 60 s.
     try:
         listener.wait_for("NAV_SIM_POSE", lambda m: math.hypot(m.x - FAR_SIDE[0], m.y - FAR_SIDE[1]) < 0.2
-                          and abs(m.vx) < 0.02 and abs(m.omega) < 0.02, timeout=60)
+                          and abs(m.vx) < 0.02 and abs(m.omega) < 0.02, timeout=200)
     except TimeoutError:
         last = listener.messages["NAV_SIM_POSE"][-1:]
         raise AssertionError(f"not at the goal; last {[(p.x, p.y) for p in last]}: {bus.log_of(nav)[-2000:]}")
@@ -163,6 +165,7 @@ def moving(c):
     return math.hypot(c.vx, c.vy) > 0.02 or abs(c.omega) > 0.02
 
 
+@pytest.mark.timing   # the zero command within the timeout + 0.25 s: a latency, run alone
 def test_robot_mode_stops_when_the_odometry_goes_quiet(bus, office):
     scene, body = office
     listener, nav = start(bus, body, f"nav.reactive_ini={DIFFDRIVE}", "nav.mode=robot",
