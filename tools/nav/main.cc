@@ -28,6 +28,20 @@ namespace tn = tiltmap::nav;
 
 namespace {
 
+// A pose2d_t at `pose` with velocities (vx, vy, omega) in the robot frame.
+tiltmap_lcm::pose2d_t pose_message(int64_t utime, const mrpt::math::TPose2D& pose, double vx, double vy,
+                                   double omega) {
+  tiltmap_lcm::pose2d_t m{};
+  m.utime = utime;
+  m.x = pose.x;
+  m.y = pose.y;
+  m.theta = pose.phi;
+  m.vx = vx;
+  m.vy = vy;
+  m.omega = omega;
+  return m;
+}
+
 bool finite_pose(const tiltmap_lcm::pose2d_t& p) {
   return std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.theta) && std::fabs(p.x) < 1e5 &&
          std::fabs(p.y) < 1e5;
@@ -255,16 +269,8 @@ class NavService {
 
   // Robot mode: the odometry's pose and the commanded velocity (robot frame) on NAV_CMD_VEL.
   void publish_command(int64_t now_utime) {
-    const auto p = nav_->pose();
     const auto c = nav_->command();
-    tiltmap_lcm::pose2d_t cmd{};
-    cmd.utime = now_utime;
-    cmd.x = p.x;
-    cmd.y = p.y;
-    cmd.theta = p.phi;
-    cmd.vx = c.vx;
-    cmd.vy = c.vy;
-    cmd.omega = c.omega;
+    const auto cmd = pose_message(now_utime, nav_->pose(), c.vx, c.vy, c.omega);
     svc_.lcm().publish(cmd_channel_, &cmd);
     svc_.heartbeat().count("commands_out");
   }
@@ -272,16 +278,9 @@ class NavService {
   void publish_motion(int64_t now_utime) {
     const auto p = nav_->pose();
     const auto v = nav_->velocity();
-    tiltmap_lcm::pose2d_t pose{};
-    pose.utime = now_utime;
-    pose.x = p.x;
-    pose.y = p.y;
-    pose.theta = p.phi;
     // Velocities in the robot frame (pose2d_t's convention).
     const double c = std::cos(p.phi), s = std::sin(p.phi);
-    pose.vx = c * v.vx + s * v.vy;
-    pose.vy = -s * v.vx + c * v.vy;
-    pose.omega = v.omega;
+    const auto pose = pose_message(now_utime, p, c * v.vx + s * v.vy, -s * v.vx + c * v.vy, v.omega);
     svc_.lcm().publish(sim_pose_channel_, &pose);
     svc_.lcm().publish(cmd_channel_, &pose);
     svc_.heartbeat().count("sim_steps");
