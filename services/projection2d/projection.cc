@@ -1268,8 +1268,14 @@ void Reachability::classify() {
     for (int x = 0; x < nbx_; ++x) {
       const int l = l0 + x;
       const uint8_t st = state[l];
-      if (st == 0 && start[l] == start[l + 1] && !(zmin[l] == zmin[l])) continue;  // nothing here: unknown
-      int8_t c = kUnknown;
+      // Nothing seen here: unknown, or an obstacle between overhangs (a table top's hole, step 6).
+      const bool unseen = st == 0 && start[l] == start[l + 1] && !(zmin[l] == zmin[l]);
+      int8_t c = unseen ? kIslandMark : kUnknown;
+      if (unseen) {
+        out[x] = c;
+        if (bitwise) bits->set(RowBits::kIsland, x, y);
+        continue;
+      }
       if (st & kStand) {
         const float z = ground[l];
         fz[x] = z;
@@ -1336,11 +1342,12 @@ void Reachability::classify() {
           // A place to stand at about r that nothing reached: not free; an obstacle between
           // obstacles (the floor under a table top seen as lines), else unknown (step 6).  With
           // beams more than a step below it beside it in the cell: a rim.
-          // With no level and its beams ending in the band (on a table top whose hits the range
-          // noise put in the next cells): an obstacle between obstacles too, else unknown.
+          // With no level (its beams ending in the band, on a table top whose hits the range noise
+          // put in the next cells; or going under a table top to a floor patch too weak to stand
+          // on): an obstacle between obstacles too, else unknown.
           if (s == s) c = s < r - step || zmin[l] < s - step ? kNegative : kIslandMark;
           else if (zmin[l] < r - step) c = kNegative;
-          else c = zmin[l] > r + step && zmin[l] < r + robot_ ? kIslandMark : kUnknown;
+          else c = kIslandMark;
         }
       }
       out[x] = c;

@@ -61,11 +61,12 @@
 //     in the cell, or there is none and a beam went below r − step_height (a pit, stairs down, a
 //     level only reachable by a step too high); else a place to stand nothing reached, or a cell
 //     without a hit whose beams ended in the band (a table top's hits put in the next cells by the
-//     range noise): unknown unless (6) closes it; or never seen: UNKNOWN.
+//     range noise), or anything else: unknown unless (6) closes it.
 //  6. Gaps between scan lines: a grazing cell is free between floor patches on both sides (within
-//     scan_gap cells, along a row or a column); a free cell, an unreached place to stand or a cell
-//     whose beams ended in the band, between overhangs on both sides (within obstacle_gap cells: obstacles made of surface
-//     patches above the band's bottom, a table top seen as lines; not walls or legs) is an obstacle.
+//     scan_gap cells, along a row or a column); a free cell or a cell not reached (seen or not)
+//     between overhangs on both sides (within obstacle_gap cells: obstacles made of surface
+//     patches above the band's bottom, a table top seen as lines; not walls or legs) is an
+//     obstacle: a robot cannot pass there, whatever the hole in the lines holds.
 //
 // ground = kNominalFloor is the single-level rule the reachability replaced (kept for comparison
 // and the benchmark's baseline): support s = the highest patch at or below floor_z + step_height;

@@ -742,6 +742,40 @@ TEST(Reachability, ATableTopsEmptyCellBetweenItsLinesIsAnObstacle) {
   EXPECT_EQ(at(g, 15, 2), tp::kUnknown);
 }
 
+// A table top seen as lines with holes in it: a cell no beam reached, and one whose beams went
+// under the top to a floor patch of a single hit.  Between overhangs on both sides the robot cannot
+// pass whatever the hole holds: both are obstacles, in the per-cell form and the row-of-bits form.
+TEST(Reachability, HolesInATableTopAreObstacles) {
+  for (int gap : {4, 70}) {  // obstacle_gap < 64: row of bits; else the per-cell form
+    MapBuilder b(40, 20, 0.0f);
+    for (int j = 0; j < 20; ++j)
+      for (int i = 0; i < 40; ++i) {
+        const bool top = i >= 15 && i < 30 && j >= 4 && j < 16;
+        if ((top && i == 21 && j == 9) || (i == 30 && j == 9)) {
+          b.unseen(i, j);
+        } else if (top && i == 24 && j == 11) {
+          b.floor(i, j);
+          b.m.hits.back() = 1;
+          b.seen(i, j, 0.0f);
+        } else if (top) {
+          b.block(i, j, 0.72f, 0.0f, false);
+          b.seen(i, j, 0.71f);
+        } else {
+          b.floor(i, j);
+        }
+      }
+    tp::ProjectionParams p = at_cell(1.0, 3, 10);
+    p.obstacle_gap_cells = gap;
+    p.scan_gap_cells = std::max(gap, 8);
+    tp::NavGrid g = tp::project(b.m, p);
+    EXPECT_EQ(at(g, 20, 9), tp::kObstacle) << gap;
+    EXPECT_EQ(at(g, 21, 9), tp::kObstacle) << gap;  // never seen
+    EXPECT_EQ(at(g, 24, 11), tp::kObstacle) << gap;  // a single floor hit under the top
+    EXPECT_EQ(at(g, 10, 9), tp::kFree) << gap;
+    EXPECT_NE(at(g, 30, 9), tp::kObstacle) << gap;  // just beyond the top's edge: nothing closes it
+  }
+}
+
 // The row-of-bits form of the scan-gap rule gives what the per-cell form gives.
 TEST(Reachability, ScanGapRuleBitsAgreeWithCells) {
   for (int seed = 1; seed <= 20; ++seed) {
