@@ -291,6 +291,7 @@ class FaceResult:
     plane: int | None            # the matching plane's id
     angle_deg: float | None
     offset_m: float | None
+    nearest: str | None = None   # when missed: the closest plane in angle and offset (why it missed)
 
     def supported_today(self, rules: "PlanesRules") -> bool:
         """What the planes stage can find today: min_inliers blocks, and a plane not refused as a
@@ -387,10 +388,18 @@ def judge_planes(scene: Scene, hits: Hits, planes: list[dict], blocks: dict | No
             ok, angle, offset = plane_matches(p, f)
             if ok and (best is None or len(p["inliers"]) > len(best[0]["inliers"])):
                 best = (p, angle, offset)
+        nearest = None
+        if best is None and planes:
+            from .planes_io import plane_face_errors
+            errs = [(plane_face_errors(p, f), p) for p in planes]
+            (angle, offset), p = min(errs, key=lambda e: e[0][0] / PLANE_ANGLE_DEG + e[0][1] / PLANE_OFFSET_M)
+            nearest = (f"plane {p['id']}: {angle:.2f} deg, {100 * offset:.1f} cm, {len(p['inliers'])} inliers, "
+                       f"{'overlaps' if _overlaps(p, f) else 'elsewhere'}")
         results.append(FaceResult(f.box, [round(float(v), 3) for v in f.normal], round(area, 3),
                                   support.get(fi, 0), round(abs(float(f.normal @ axis) - f.offset), 3),
                                   best[0]["id"] if best else None,
-                                  round(best[1], 3) if best else None, round(best[2], 4) if best else None))
+                                  round(best[1], 3) if best else None, round(best[2], 4) if best else None,
+                                  nearest))
     false = [p["id"] for p in planes if not any(plane_matches(p, f)[0] for f in faces)]
     at_slopes = []
     if blocks is not None and len(blocks["x"]):
