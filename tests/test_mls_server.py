@@ -191,7 +191,7 @@ def test_hostile_input_is_counted_and_the_server_keeps_serving(bus, tmp_path, of
     bus.publish("POINTS", nan)
     c = heartbeat(listener, lambda c: c.get("points_rejected_origin", 0) >= good.npoints and
                   c.get("points_rejected_nonfinite", 0) >= 3, timeout=10)
-    assert c["messages_rejected_decode"] >= 6
+    assert c["rejected_decode"] >= 6
     assert c["points_rejected_origin"] == good.npoints
     assert c["points_rejected_nonfinite"] == 3
     assert c["points_rejected_variance"] == 2

@@ -125,13 +125,16 @@ def test_hostile_snapshots_are_counted_and_it_keeps_serving(bus, office_blocks):
     listener.wait_for("PLANES", lambda m: m.snapshot_seq == 1, timeout=20)
     # (a heartbeat sent before the good snapshot was processed already has the rejections: wait
     # for one that has both, then check that nothing else was processed)
-    hb = wait_heartbeat(listener, lambda c: c.get("rejected_snapshot", 0) >= 5 and c.get("rejected_blocks_nan", 0) >= 3
-                        and c.get("snapshots_processed", 0) >= 2)
+    # (the garbage, the lying size and the truncated message do not decode as mls_snapshot_t; the
+    # bad zlib stream and the bomb do, and their payload is refused)
+    hb = wait_heartbeat(listener, lambda c: c.get("rejected_decode", 0) >= 3 and c.get("rejected_snapshot", 0) >= 2
+                        and c.get("rejected_blocks_nan", 0) >= 3 and c.get("snapshots_processed", 0) >= 2)
     c = counters(hb)
+    assert c["rejected_decode"] == 3 and c["rejected_snapshot"] == 2, c
     assert c["snapshots_processed"] == 2
     assert p.poll() is None
     log = bus.log_of(p)
-    assert "rejected_snapshot" in log or "snapshot" in log
+    assert "does not decode as mls_snapshot_t" in log and "MLS_SNAPSHOT" in log, log[-2000:]
 
 
 def test_replay_twice_gives_identical_planes(bus, tmp_path):
@@ -216,4 +219,4 @@ def test_robot_pose_enables_the_fan_test(bus, tmp_path):
     assert not fans(with_pose), [(list(p.normal), list(p.point), p.ninliers) for p in fans(with_pose)]
     labels = [pio.LABELS[p.label] for p in with_pose.planes]
     assert labels.count("floor") >= 1 and labels.count("wall") >= 2
-    wait_heartbeat(listener, lambda c: c.get("rejected_pose", 0) == 1)
+    wait_heartbeat(listener, lambda c: c.get("rejected_decode", 0) == 1)

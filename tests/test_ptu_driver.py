@@ -172,3 +172,22 @@ def test_a_move_command_never_waits_behind_polls(bus, tmp_path):
         m = L.wait_for("PTU_MOTION", lambda m, r=50 + k: m.request_id == r, timeout=5)
         delays.append(m.t0_before_utime / 1e6 - sent)
     assert max(delays) < 0.1
+
+
+def test_undecodable_commands_are_counted_and_the_driver_goes_on(bus, tmp_path):
+    """Garbage, a message of another type and a truncated command on PTU_COMMAND: each refused
+    under rejected_decode (the one counter for it, tiltmap.stage.decode_message), nothing moved, and
+    the next good command is carried out."""
+    L, sim, drv, _ = start(bus, tmp_path)
+    good = ptu_command(ptu_command_t.MOVE_ABSOLUTE, TILT, 0, math.radians(-5), request_id=21)
+    for bad in (b"\x00garbage" * 4, heartbeat_t().encode(), good.encode()[:-6]):
+        bus.publish("PTU_COMMAND", bad)
+    bus.publish("PTU_COMMAND", good)
+    L.wait_for("PTU_MOTION", lambda m: m.request_id == 21, timeout=5)
+    deadline = time.monotonic() + 5
+    while counters_of(L, "ptu_driver").get("rejected_decode", 0) < 3 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    c = counters_of(L, "ptu_driver")
+    assert c.get("rejected_decode") == 3 and c.get("commands_in") == 1, c
+    assert drv.poll() is None
+    assert "does not decode as ptu_command_t" in bus.log_of(drv)

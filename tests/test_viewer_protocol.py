@@ -242,9 +242,9 @@ def test_server_on_the_live_bus_forwards_and_counts_bad_input(bus):
         hb = next(h for h, _ in frames if h["type"] == "heartbeat")
         assert hb["name"] == "mls_map" and hb["state"] == "ready"
         deadline = time.monotonic() + 5
-        while server.counters.get("rejected_mls_snapshot", 0) < 1 and time.monotonic() < deadline:
+        while server.counters.get("rejected_decode", 0) < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert server.counters["rejected_mls_snapshot"] == 1
+        assert server.counters["rejected_decode"] == 1
         assert server.counters["in_mls_snapshot"] == 1
         conn.close()
     finally:

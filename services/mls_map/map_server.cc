@@ -5,7 +5,6 @@
 
 #include <tiltmap_lcm/error_t.hpp>
 #include <tiltmap_lcm/mls_section_t.hpp>
-#include <tiltmap_lcm/sweep_status_t.hpp>
 
 #include "block_list.h"
 #include "tiltmap/log.h"
@@ -76,18 +75,17 @@ MapServer::MapServer(Service& svc, const Config& c)
   snapshot_period_s_ = c.get_double("snapshot_period_s", 1.0);
   checkpoint_period_s_ = c.get_double("checkpoint_period_s", 30.0);
   queue_max_ = static_cast<size_t>(std::max<int64_t>(1, c.get_int("queue_max_scans", 400)));
-  auto& lc = svc_.lcm();
-  lc.subscribe(ch_points_, &MapServer::on_points, this);
-  lc.subscribe(ch_status_, &MapServer::on_status, this);
-  lc.subscribe(ch_request_, &MapServer::on_request, this);
-  lc.subscribe(ch_load_, &MapServer::on_load, this);
+  svc_.subscribe_checked(ch_points_, &MapServer::on_points, this);
+  svc_.subscribe_checked(ch_status_, &MapServer::on_status, this);
+  svc_.subscribe_checked(ch_request_, &MapServer::on_request, this);
+  svc_.subscribe_checked(ch_load_, &MapServer::on_load, this);
   log_info("grid " + std::to_string(options_.length_of_grid) + " x " + std::to_string(options_.width_of_grid) +
            " cells of " + std::to_string(options_.cell_size_m * 1000) + " mm from (" +
            std::to_string(options_.origin_x_m) + ", " + std::to_string(options_.origin_y_m) +
            "); checkpoints in " + checkpoints_->dir());
   for (const char* name : {"points_in", "points_inserted", "points_rejected_nonfinite", "points_rejected_variance",
                            "points_rejected_bounds", "points_rejected_range", "points_rejected_origin", "points_rejected_memory",
-                           "messages_rejected_decode", "messages_rejected_lying", "scans_in", "scans_seq_gaps", "scans_dropped_overload",
+                           "rejected_decode", "rejected_counts", "scans_in", "scans_seq_gaps", "scans_dropped_overload",
                            "points_dropped_overload", "snapshots_published", "requests_refused", "checkpoints_written",
                            "checkpoints_refused", "loads", "blocks", "memory_bytes", "queue_scans"})
     svc_.heartbeat().count(name, 0);
@@ -123,19 +121,13 @@ bool MapServer::restore() {
 }
 
 // ------------------------------------------------------------------------------------ input
-void MapServer::on_points(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-  tiltmap_lcm::point_cloud_t cloud;
-  try {
-    if (cloud.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) throw std::runtime_error("decode");
-  } catch (const std::exception&) {  // a negative length makes the generated code throw
-    svc_.reject("messages_rejected_decode", "POINTS message does not decode as point_cloud_t");
-    return;
-  }
+void MapServer::on_points(const lcm::ReceiveBuffer*, const std::string&, tiltmap_lcm::point_cloud_t* msg) {
+  tiltmap_lcm::point_cloud_t& cloud = *msg;
   note_scan_seq(cloud.source, cloud.scan_seq);  // (before the checks: a message refused below did arrive)
   if (cloud.npoints < 0 || cloud.norigins < 0 || cloud.xyz.size() != static_cast<size_t>(cloud.npoints) ||
       cloud.variance.size() != cloud.xyz.size() || cloud.origin_index.size() != cloud.xyz.size() ||
       cloud.origins.size() != static_cast<size_t>(cloud.norigins)) {
-    svc_.reject("messages_rejected_lying", "POINTS message whose counts disagree with its arrays");
+    svc_.reject("rejected_counts", "POINTS message whose counts disagree with its arrays");
     return;
   }
   if (queue_.size() >= queue_max_) {
@@ -175,14 +167,8 @@ void MapServer::insert_cloud(const tiltmap_lcm::point_cloud_t& cloud) {
   changed_since_snapshot_ = changed_since_checkpoint_ = true;
 }
 
-void MapServer::on_status(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-  tiltmap_lcm::sweep_status_t st;
-  try {
-    if (st.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) throw std::runtime_error("decode");
-  } catch (const std::exception&) {
-    svc_.reject("messages_rejected_decode", "SWEEP_STATUS message does not decode");
-    return;
-  }
+void MapServer::on_status(const lcm::ReceiveBuffer*, const std::string&, const tiltmap_lcm::sweep_status_t* msg) {
+  const tiltmap_lcm::sweep_status_t& st = *msg;
   if (st.state == tiltmap_lcm::sweep_status_t::DONE) sweeps_done_.push_back(st.sweep_id);
 }
 
@@ -253,15 +239,9 @@ void MapServer::answer_section(const tiltmap_lcm::mls_request_t& req) {
   svc_.lcm().publish(ch_section_, &out);
 }
 
-void MapServer::on_request(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+void MapServer::on_request(const lcm::ReceiveBuffer*, const std::string& channel, const tiltmap_lcm::mls_request_t* msg) {
   using R = tiltmap_lcm::mls_request_t;
-  R req;
-  try {
-    if (req.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) throw std::runtime_error("decode");
-  } catch (const std::exception&) {
-    svc_.reject("messages_rejected_decode", "MLS_REQUEST message does not decode");
-    return;
-  }
+  const R& req = *msg;
   drain_queue();  // a request sees every point received before it
   switch (req.kind) {
     case R::SNAPSHOT: {
@@ -293,14 +273,8 @@ void MapServer::on_request(const lcm::ReceiveBuffer* rbuf, const std::string& ch
   }
 }
 
-void MapServer::on_load(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
-  tiltmap_lcm::mls_snapshot_t snap;
-  try {
-    if (snap.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) throw std::runtime_error("decode");
-  } catch (const std::exception&) {
-    svc_.reject("messages_rejected_decode", "MLS_LOAD message does not decode");
-    return;
-  }
+void MapServer::on_load(const lcm::ReceiveBuffer*, const std::string& channel, const tiltmap_lcm::mls_snapshot_t* msg) {
+  const tiltmap_lcm::mls_snapshot_t& snap = *msg;
   tiltmap_lcm::mls_block_list_t body;
   try {
     body = decode_snapshot(snap);

@@ -11,6 +11,7 @@
 #include <tiltmap_lcm/mls_request_t.hpp>
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 #include <tiltmap_lcm/point_cloud_t.hpp>
+#include <tiltmap_lcm/sweep_status_t.hpp>
 
 #include "checkpoint.h"
 #include "mls_grid.h"
@@ -54,11 +55,11 @@ class MapServer {
   SeqGaps seq_gaps_;  // per POINTS source: scans that never came
   std::deque<int64_t> sweeps_done_;  // sweep DONE statuses waiting for their points to be in
 
-  void on_points(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void on_points(const lcm::ReceiveBuffer* rbuf, const std::string& channel, tiltmap_lcm::point_cloud_t* msg);
   void note_scan_seq(const std::string& source, int64_t seq);
-  void on_status(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
-  void on_request(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
-  void on_load(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void on_status(const lcm::ReceiveBuffer* rbuf, const std::string& channel, const tiltmap_lcm::sweep_status_t* msg);
+  void on_request(const lcm::ReceiveBuffer* rbuf, const std::string& channel, const tiltmap_lcm::mls_request_t* msg);
+  void on_load(const lcm::ReceiveBuffer* rbuf, const std::string& channel, const tiltmap_lcm::mls_snapshot_t* msg);
   void drain_queue();
   void publish_snapshot(int64_t request_id, const struct CellRegion* region);
   void answer_section(const tiltmap_lcm::mls_request_t& req);

@@ -150,23 +150,17 @@ class PlaneWorker {
 class SnapshotHandler {
  public:
   explicit SnapshotHandler(PlaneWorker& worker, tiltmap::Service& svc) : worker_(worker), svc_(svc) {}
-  void on_snapshot(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+  void on_snapshot(const lcm::ReceiveBuffer*, const std::string&, tiltmap_lcm::mls_snapshot_t* s) {
     svc_.heartbeat().count("snapshots_in");
-    tiltmap_lcm::mls_snapshot_t s;
-    if (s.decode(rbuf->data, 0, rbuf->data_size) < 0) {
-      svc_.reject("rejected_snapshot", "MLS_SNAPSHOT does not decode as mls_snapshot_t");
-      return;
-    }
-    worker_.submit(std::move(s));
+    worker_.submit(std::move(*s));
   }
-  void on_pose(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-    tiltmap_lcm::pose2d_t p{};
-    if (p.decode(rbuf->data, 0, rbuf->data_size) < 0 || !std::isfinite(p.x) || !std::isfinite(p.y)) {
-      svc_.reject("rejected_pose", "ROBOT_POSE does not decode or is not finite");
+  void on_pose(const lcm::ReceiveBuffer*, const std::string&, const tiltmap_lcm::pose2d_t* p) {
+    if (!std::isfinite(p->x) || !std::isfinite(p->y)) {
+      svc_.reject("rejected_nan", "ROBOT_POSE is not finite");
       return;
     }
-    worker_.set_sensor_xy(p.x, p.y);
-    tiltmap::log_once("pose_in", "sensor position from ROBOT_POSE: " + std::to_string(p.x) + ", " + std::to_string(p.y));
+    worker_.set_sensor_xy(p->x, p->y);
+    tiltmap::log_once("pose_in", "sensor position from ROBOT_POSE: " + std::to_string(p->x) + ", " + std::to_string(p->y));
   }
 
  private:
@@ -235,15 +229,15 @@ int main(int argc, char** argv) {
     const std::string out_channel = config.get_string("planes.planes_channel", "PLANES");
     PlaneWorker worker(options, config.get_bool("planes.report_timing", true));
     SnapshotHandler handler(worker, svc);
-    svc.lcm().subscribe(config.get_string("planes.snapshot_channel", "MLS_SNAPSHOT"), &SnapshotHandler::on_snapshot,
-                        &handler);
+    svc.subscribe_checked(config.get_string("planes.snapshot_channel", "MLS_SNAPSHOT"), &SnapshotHandler::on_snapshot,
+                          &handler);
     // Without robot_pos_x/y in the config, the sensor is where ROBOT_POSE says (the fan test).  The
     // channel's key is read either way: reading a key is what declares it (tiltmap/config.h).
     const std::string pose_channel = config.get_string("planes.pose_channel", "ROBOT_POSE");
     if (!config.has("planes.robot_pos_x"))
-      svc.lcm().subscribe(pose_channel, &SnapshotHandler::on_pose, &handler);
-    for (const char* c : {"snapshots_in", "snapshots_processed", "snapshots_skipped", "rejected_snapshot",
-                          "rejected_blocks_nan", "planes_out"})
+      svc.subscribe_checked(pose_channel, &SnapshotHandler::on_pose, &handler);
+    for (const char* c : {"snapshots_in", "snapshots_processed", "snapshots_skipped", "rejected_decode",
+                          "rejected_snapshot", "rejected_blocks_nan", "planes_out"})
       svc.heartbeat().count(c, 0);
     int64_t skipped_seen = 0;
     return svc.run([&](int64_t) {

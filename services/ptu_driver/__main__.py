@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tiltmap.config import Config, ConfigError, add_config_arguments, config_from_args
 from tiltmap.service import Service
+from tiltmap.stage import RAW, Refused, decode_message
 from tiltmap_lcm import error_t, ptu_command_t, ptu_motion_t, ptu_state_t
 
 from .driver import PtuDriver, PtuParams
@@ -92,9 +93,9 @@ def main(argv=None) -> int:
 
     def on_command(channel: str, data: bytes) -> None:
         try:
-            cmd = ptu_command_t.decode(data)
-        except (ValueError, KeyError, IndexError) as e:
-            service.reject("rejected_undecodable", f"{channel}: cannot decode a ptu_command_t: {e}")
+            cmd = decode_message(ptu_command_t, channel, data, RAW)
+        except Refused as r:  # rejected_decode, rejected_counts, rejected_too_big
+            service.reject(r.counter, str(r))
             return
         service.counters.count("commands_in")
         driver.commands.put(cmd)

@@ -146,6 +146,40 @@ def _default_codecs() -> dict[type, Callable]:
 RAW = object()  # reads(..., codec=RAW): the handler gets the LCM message even for a type with a codec
 
 
+def decode_message(lcm_type: type, channel: str, data: bytes, codec: Any = None,
+                   limit: int = DEFAULT_MAX_MESSAGE_BYTES) -> Any:
+    """The one check of an LCM message in Python (the stage kit's and the viewer's): its size, LCM's
+    decode, the array counts, then the type's codec (`codec`: None for the type's default, RAW for
+    none, or a function).  Returns the message (or what the codec made of it); raises
+    Refused(counter, why) with one counter per kind of refusal: rejected_too_big, rejected_decode,
+    rejected_counts, then the codec's (rejected_snapshot, rejected_grid) or rejected_invalid."""
+    if len(data) > limit:
+        raise Refused("rejected_too_big", f"{channel}: {len(data)} bytes, more than {limit}")
+    try:
+        msg = lcm_type.decode(data)
+    except Exception as e:  # noqa: BLE001 - any failure to decode is a bad message
+        raise Refused("rejected_decode", f"a message on {channel} does not decode as "
+                                         f"{lcm_type.__name__}: {type(e).__name__}: {e}") from e
+    try:
+        check_counts(msg, f"{channel}: ")
+    except Refused:
+        raise
+    except Exception as e:  # noqa: BLE001 - a field of an unexpected shape: refused all the same
+        raise Refused("rejected_counts", f"{channel}: {type(e).__name__}: {e}") from e
+    if codec is RAW:
+        return msg
+    if codec is None:
+        codec = _default_codecs().get(lcm_type)
+    if codec is None:
+        return msg
+    try:
+        return codec(msg)
+    except Refused:
+        raise
+    except Exception as e:  # noqa: BLE001 - a codec's complaint is a refusal, never a crash
+        raise Refused("rejected_invalid", f"{channel}: {type(e).__name__}: {e}") from e
+
+
 # ------------------------------------------------------------------------------------- the stage
 @dataclass
 class Input:
@@ -296,35 +330,7 @@ class Stage:
     def _decode(self, inp: Input, data: bytes) -> Any:
         limit = int(self.config.get("max_message_bytes", DEFAULT_MAX_MESSAGE_BYTES)) if self.config else \
             DEFAULT_MAX_MESSAGE_BYTES
-        if len(data) > limit:
-            raise Refused("rejected_too_big", f"{inp.channel}: {len(data)} bytes, more than {limit}")
-        try:
-            msg = inp.lcm_type.decode(data)
-        except Exception as e:  # noqa: BLE001 - any failure to decode is a bad message
-            raise Refused("rejected_decode", f"a message on {inp.channel} does not decode as "
-                                             f"{inp.lcm_type.__name__}: {type(e).__name__}: {e}") from e
-        return self._check(inp, msg)
-
-    def _check(self, inp: Input, msg: Any) -> Any:
-        try:
-            check_counts(msg, f"{inp.channel}: ")
-        except Refused:
-            raise
-        except Exception as e:  # noqa: BLE001 - a field of an unexpected shape: refused all the same
-            raise Refused("rejected_counts", f"{inp.channel}: {type(e).__name__}: {e}") from e
-        codec = inp.codec
-        if codec is RAW:
-            return msg
-        if codec is None:
-            codec = _default_codecs().get(inp.lcm_type)
-        if codec is None:
-            return msg
-        try:
-            return codec(msg)
-        except Refused:
-            raise
-        except Exception as e:  # noqa: BLE001 - a codec's complaint is a refusal, never a crash
-            raise Refused("rejected_invalid", f"{inp.channel}: {type(e).__name__}: {e}") from e
+        return decode_message(inp.lcm_type, inp.channel, data, inp.codec, limit)
 
     def _dispatch(self, inp: Input, value: Any) -> None:
         try:

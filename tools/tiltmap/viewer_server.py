@@ -85,7 +85,8 @@ def unpack_binary(frame: bytes) -> tuple[dict, dict[str, np.ndarray]]:
 
 class Translator:
     """LCM messages -> page frames: (slot key, frame) with frame a str (JSON) or bytes (binary).
-    Bad messages raise ValueError; the server counts and logs them."""
+    Bad messages raise ValueError (tiltmap.stage.Refused, with its counter, for what the message check
+    and the snapshot codec refuse); the server counts and logs them."""
 
     def __init__(self, channels: dict[str, str] | None = None):
         from tiltmap_lcm import (heartbeat_t, mls_snapshot_t, nav_grid_t, plane_list_t,
@@ -103,10 +104,8 @@ class Translator:
         if entry is None:
             return None
         kind, lcm_type = entry
-        try:
-            msg = lcm_type.decode(data)
-        except Exception as e:  # noqa: BLE001 - whatever the decoder raises, it is a bad message
-            raise ValueError(f"{channel}: does not decode as {lcm_type.__name__}: {e}") from e
+        from .stage import RAW, decode_message   # the one LCM message check (raises Refused)
+        msg = decode_message(lcm_type, channel, data, RAW)
         return getattr(self, "_" + kind)(msg, t_us)
 
     @staticmethod
@@ -115,10 +114,11 @@ class Translator:
 
     def _snapshot(self, m, t_us):
         from .snapshot import SnapshotError, decode_snapshot
+        from .stage import Refused
         try:
             b = decode_snapshot(m)
         except SnapshotError as e:
-            raise ValueError(str(e)) from e
+            raise Refused("rejected_snapshot", str(e)) from e
         region = (b.min_i, b.min_j, b.ni, b.nj)
         if m.request_id != 0 and self.full_region is not None and _inside(region, self.full_region) \
                 and region != self.full_region:
@@ -327,9 +327,11 @@ class ViewerServer:
         self.bus_time_us = max(self.bus_time_us, t_us)
         try:
             item = self.translator.translate(channel, data, t_us)
-        except ValueError as e:
-            self.count("rejected_" + channel.lower())
-            self.log_once("bad:" + channel, f"rejected a message on {channel}: {e} (counted; more are not logged)")
+        except ValueError as e:   # tiltmap.stage.Refused says its counter; any other: a bad value
+            counter = getattr(e, "counter", "rejected_invalid")
+            self.count(counter)
+            self.log_once(f"{counter}:{channel}",
+                          f"rejected a message on {channel} ({counter}): {e} (counted; more are not logged)")
             return
         if item is None:      # a region snapshot answering someone's request: not the whole map
             self.count("skipped_" + channel.lower())

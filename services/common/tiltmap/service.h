@@ -48,28 +48,24 @@ class Service {
   void reject(const std::string& counter, const std::string& why);
 
   // Like lcm::LCM::subscribe(channel, &C::method, obj) for a typed handler, but the message is
-  // decoded here: one that does not decode as T is counted ("rejected_decode") and logged instead
-  // of being dropped silently inside LCM.
+  // decoded here: one that does not decode as T (a short buffer, another type's hash, a negative
+  // array length, which makes the generated code throw) is counted under the one counter every
+  // service uses for it, "rejected_decode", and logged with its channel and size instead of being
+  // dropped silently inside LCM.  Every C++ subscription goes through here.  The handler may take
+  // the message as `const T*` or, to move from it, as `T*`.
   template <class T, class C>
   void subscribe_checked(const std::string& channel,
                          void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, const T*), C* obj) {
-    auto raw = std::make_unique<RawHandler>();
-    raw->fn = [this, method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch) {
-      T msg;
-      int used = -1;
-      try {
-        used = msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size));
-      } catch (const std::exception&) {
-        used = -1;
-      }
-      if (used < 0) {
-        reject("rejected_decode", "a message on " + ch + " does not decode as " + T::getTypeName());
-        return;
-      }
-      (obj->*method)(rbuf, ch, &msg);
-    };
-    lcm_->subscribe(channel, &RawHandler::handle, raw.get());
-    raw_handlers_.push_back(std::move(raw));
+    subscribe_decoded<T>(channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) {
+      (obj->*method)(rbuf, ch, msg);
+    });
+  }
+  template <class T, class C>
+  void subscribe_checked(const std::string& channel,
+                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, T*), C* obj) {
+    subscribe_decoded<T>(channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) {
+      (obj->*method)(rbuf, ch, msg);
+    });
   }
 
   // Dispatches messages until SIGINT/SIGTERM; `on_tick(now)` runs at least every `tick_ms`.
@@ -89,6 +85,27 @@ class Service {
   bool startup_ended_ = false;
   std::unique_ptr<lcm::LCM> lcm_;
   std::unique_ptr<Heartbeat> heartbeat_;
+  template <class T, class F>
+  void subscribe_decoded(const std::string& channel, F handler) {
+    auto raw = std::make_unique<RawHandler>();
+    raw->fn = [this, handler](const lcm::ReceiveBuffer* rbuf, const std::string& ch) {
+      T msg;
+      int used = -1;
+      try {
+        used = msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size));
+      } catch (const std::exception&) {
+        used = -1;
+      }
+      if (used < 0) {
+        reject("rejected_decode", "a message on " + ch + " does not decode as " + T::getTypeName() + " (" +
+                                      std::to_string(rbuf->data_size) + " bytes)");
+        return;
+      }
+      handler(rbuf, ch, &msg);
+    };
+    lcm_->subscribe(channel, &RawHandler::handle, raw.get());
+    raw_handlers_.push_back(std::move(raw));
+  }
   struct RawHandler {
     std::function<void(const lcm::ReceiveBuffer*, const std::string&)> fn;
     void handle(const lcm::ReceiveBuffer* rbuf, const std::string& channel) { fn(rbuf, channel); }
