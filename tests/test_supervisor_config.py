@@ -225,7 +225,7 @@ def test_multihost_files_split_the_pipeline(tmp_path):
 
 
 def test_status_table_merges_supervisor_and_service_heartbeats():
-    from tiltmap.supervisor import format_table, status_rows
+    from tiltmap.status_view import format_table, status_rows
     from tiltmap_lcm import heartbeat_t
 
     def hb(name, state, counters, pid, age_s):

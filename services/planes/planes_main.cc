@@ -156,7 +156,7 @@ class SnapshotHandler {
   }
   void on_pose(const lcm::ReceiveBuffer*, const std::string&, const tiltmap_lcm::pose2d_t* p) {
     if (!std::isfinite(p->x) || !std::isfinite(p->y)) {
-      svc_.reject("rejected_nan", "ROBOT_POSE is not finite");
+      svc_.reject("rejected_pose", "ROBOT_POSE with a non-finite position");
       return;
     }
     worker_.set_sensor_xy(p->x, p->y);

@@ -17,12 +17,14 @@ children, are reaped when they exit, and are killed when the set stops.
 Threads: one monitor thread reaps children (waitpid on known pids only, never -1, so other code
 in the same process keeps its own children), reads heartbeats, runs restarts and publishes the
 supervisor's own heartbeat; start()/stop()/status() may be called from any thread.
+
+This module is the state machine only (Supervisor, SupervisorError, the service states): what
+/proc says about a process and the other process helpers are tiltmap.processes; the status table
+built from the bus's heartbeats (`supervise status`) is tiltmap.status_view.
 """
 from __future__ import annotations
 
 import collections
-import ctypes
-import errno
 import os
 import re
 import select
@@ -42,8 +44,9 @@ import lcm
 from tiltmap_lcm import error_t, heartbeat_t
 
 from . import paths
-from .config import ConfigError
 from .config import lcm_url as default_lcm_url
+from .processes import (SETPRIV, all_pids, describe_status, descendants, exit_code_of, has_env_entry,
+                        proc_stat, resolve_program, set_child_subreaper)
 from .supervisor_config import ServiceSet, ServiceSpec, load_service_set
 
 DEFAULT_CONFIG = paths.REPO / "tools" / "services.toml"
@@ -53,39 +56,9 @@ MARKER_ENV = "TILTMAP_SUPERVISOR_ID"
 STATES = ("pending", "starting", "ready", "backoff", "failed", "exited", "stopping", "stopped", "disabled")
 STATE_CODE = {s: i for i, s in enumerate(STATES)}
 
-PR_SET_CHILD_SUBREAPER = 36
-
 
 class SupervisorError(RuntimeError):
     pass
-
-
-def set_child_subreaper(on: bool = True) -> bool:
-    """Orphaned descendants become our children instead of init's (Linux >= 3.4)."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1 if on else 0, 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def describe_status(status: int) -> str:
-    if os.WIFSIGNALED(status):
-        sig = os.WTERMSIG(status)
-        try:
-            name = signal.Signals(sig).name
-        except ValueError:
-            name = str(sig)
-        return f"killed by {name}"
-    if os.WIFEXITED(status):
-        return f"exit code {os.WEXITSTATUS(status)}"
-    return f"status {status}"
-
-
-def exit_code_of(status: int) -> int:
-    if os.WIFSIGNALED(status):
-        return -os.WTERMSIG(status)
-    return os.WEXITSTATUS(status) if os.WIFEXITED(status) else -1
 
 
 EARLY_LINES = 6  # lines of a service's own output quoted when it dies before it is ready
@@ -143,77 +116,6 @@ class ServiceRun:
     give_up_reason: str = ""
     stop_signal: int = signal.SIGTERM
     start_requested: bool = False
-
-
-def _find_setpriv() -> str | None:
-    import shutil
-    path = shutil.which("setpriv")
-    if not path:
-        return None
-    try:
-        out = subprocess.run([path, "--help"], capture_output=True, text=True, timeout=5).stdout
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return path if "--pdeathsig" in out else None
-
-
-_SETPRIV = _find_setpriv()
-
-
-def _resolve_program(name: str, path: str, cwd: str) -> str:
-    """The executable a service runs, found as execvp would; OSError when there is none."""
-    import shutil
-    if "/" in name:
-        full = name if os.path.isabs(name) else os.path.join(cwd, name)
-        if not os.path.exists(full):
-            raise FileNotFoundError(errno.ENOENT, "No such file or directory", name)
-        if os.path.isdir(full) or not os.access(full, os.X_OK):
-            raise PermissionError(errno.EACCES, "Permission denied (not an executable file)", name)
-        return full
-    found = shutil.which(name, path=path)
-    if not found:
-        raise FileNotFoundError(errno.ENOENT, "No such file or directory (not on PATH)", name)
-    return found
-
-
-# --- /proc helpers -----------------------------------------------------------------------------
-
-def _proc_stat(pid: int) -> tuple[str, int, int] | None:
-    """(state, ppid, pgid) of a process, None if it is gone."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    rest = text[text.rfind(")") + 2:].split()
-    return rest[0], int(rest[1]), int(rest[2])
-
-
-def _all_pids() -> list[int]:
-    return [int(d) for d in os.listdir("/proc") if d.isdigit()]
-
-
-def _has_marker(pid: int, marker: bytes) -> bool:
-    try:
-        return marker in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-    except OSError:
-        return False
-
-
-def descendants(root: int) -> set[int]:
-    """Every live process below `root` in the parent tree."""
-    children: dict[int, list[int]] = collections.defaultdict(list)
-    for pid in _all_pids():
-        st = _proc_stat(pid)
-        if st:
-            children[st[1]].append(pid)
-    out: set[int] = set()
-    stack = [root]
-    while stack:
-        for c in children.get(stack.pop(), []):
-            if c not in out:
-                out.add(c)
-                stack.append(c)
-    return out
 
 
 class Supervisor:
@@ -420,10 +322,10 @@ class Supervisor:
             log.write(f"--- supervisor: start #{run.starts} at {stamp}: {' '.join(spec.argv)}\n".encode())
             log.flush()
             try:
-                program = _resolve_program(spec.argv[0], env.get("PATH", os.defpath), spec.cwd)
+                program = resolve_program(spec.argv[0], env.get("PATH", os.defpath), spec.cwd)
                 # setpriv --pdeathsig: the service gets SIGKILL if the thread that started it (this
                 # monitor thread, alive until stop() is done) dies, even by SIGKILL
-                prefix = [_SETPRIV, "--pdeathsig", "KILL", "--"] if _SETPRIV else []
+                prefix = [SETPRIV, "--pdeathsig", "KILL", "--"] if SETPRIV else []
                 # Its own process group, but the supervisor's session (not setsid): with the
                 # kernel's autogroup scheduling (on by default in Debian) every session is a
                 # scheduling group of its own, and a service alone in one is starved whenever
@@ -622,7 +524,7 @@ class Supervisor:
         """The heartbeat comes from this instance (itself, or a process of its group/session)."""
         if hb_pid == service_pid:
             return True
-        st = _proc_stat(hb_pid)
+        st = proc_stat(hb_pid)
         if not st:
             return False
         return st[2] == service_pid or hb_pid in descendants(service_pid)
@@ -669,13 +571,13 @@ class Supervisor:
         """Every live process started by this supervisor, however far it wandered."""
         me = os.getpid()
         found = set(self._adopted)
-        for pid in _all_pids():
-            if pid != me and _has_marker(pid, self._marker_bytes):
+        for pid in all_pids():
+            if pid != me and has_env_entry(pid, self._marker_bytes):
                 found.add(pid)
         for r in self.runs:
             if r.pid is not None:
                 found |= {r.pid} | descendants(r.pid)
-        return {p for p in found if (_proc_stat(p) or ("Z",))[0] != "Z"}
+        return {p for p in found if (proc_stat(p) or ("Z",))[0] != "Z"}
 
     def _kill_leftovers(self) -> None:
         for sig, grace in ((signal.SIGTERM, 1.0), (signal.SIGKILL, 2.0)):
@@ -704,13 +606,13 @@ class Supervisor:
         environment shows the marker) and reaped when they end."""
         me = os.getpid()
         service_pids = {r.pid for r in self.runs if r.pid is not None}
-        for pid in _all_pids():
+        for pid in all_pids():
             if pid in service_pids:
                 continue
-            st = _proc_stat(pid)
+            st = proc_stat(pid)
             if not st or st[1] != me:
                 continue
-            if st[0] != "Z" and pid not in self._adopted and _has_marker(pid, self._marker_bytes):
+            if st[0] != "Z" and pid not in self._adopted and has_env_entry(pid, self._marker_bytes):
                 self._adopted.add(pid)
         for pid in list(self._adopted):
             try:
@@ -776,88 +678,4 @@ class Supervisor:
                 pass
 
 
-# --- `supervise status`: the service set as its heartbeats tell it -------------------------------
-
-def collect_heartbeats(url: str, listen_s: float = 1.5, channel: str = "HEARTBEAT") -> dict[str, heartbeat_t]:
-    lc = lcm.LCM(url)
-    latest: dict[str, heartbeat_t] = {}
-
-    def on(_ch: str, data: bytes) -> None:
-        try:
-            hb = heartbeat_t.decode(data)
-        except Exception:
-            return
-        latest[hb.name] = hb
-
-    lc.subscribe(channel, on)
-    deadline = time.monotonic() + listen_s
-    fd = lc.fileno()
-    while (left := deadline - time.monotonic()) > 0:
-        r, _, _ = select.select([fd], [], [], left)
-        if r:
-            lc.handle()
-    return latest
-
-
-def status_rows(latest: dict[str, heartbeat_t], now_s: float | None = None) -> list[dict[str, Any]]:
-    """One row per service: from the supervisors' heartbeats (state, pid, restarts) merged with the
-    services' own heartbeats (age, counters); services nobody supervises are listed too."""
-    now_s = time.time() if now_s is None else now_s
-    rows: dict[str, dict[str, Any]] = {}
-
-    def row(name: str) -> dict[str, Any]:
-        return rows.setdefault(name, {"name": name, "state": "-", "pid": None, "restarts": None,
-                                      "age_s": None, "counters": {}, "supervised_by": None})
-
-    sups = [hb for hb in latest.values() if any(n.endswith(".state") for n in hb.counter_names)]
-    for sup in sups:
-        r = row(sup.name)
-        r.update(state=sup.state, pid=sup.pid, age_s=now_s - sup.utime / 1e6)
-        counters = dict(zip(sup.counter_names, sup.counter_values))
-        r["counters"] = {k: v for k, v in counters.items() if "." not in k}
-        for key, value in counters.items():
-            svc, dot, what = key.rpartition(".")
-            if not dot:
-                continue
-            s = row(svc)
-            s["supervised_by"] = sup.name
-            if what == "state":
-                s["state"] = STATES[value] if 0 <= value < len(STATES) else str(value)
-            elif what == "restarts":
-                s["restarts"] = value
-            elif what == "pid":
-                s["pid"] = value or None
-    for name, hb in latest.items():
-        if hb in sups:
-            continue
-        r = row(name)
-        r["age_s"] = now_s - hb.utime / 1e6
-        r["counters"] = dict(zip(hb.counter_names, hb.counter_values))
-        r["heartbeat_state"] = hb.state
-        if r["pid"] is None:
-            r["pid"] = hb.pid
-        if r["state"] == "-":
-            r["state"] = hb.state
-        elif hb.state not in ("ready", r["state"]):
-            r["state"] = f"{r['state']}:{hb.state}"  # e.g. ready:degraded (its own word)
-    return list(rows.values())
-
-
-def format_table(rows: list[dict[str, Any]], max_counters: int = 6) -> str:
-    head = ("SERVICE", "STATE", "PID", "RESTARTS", "HEARTBEAT", "COUNTERS")
-    lines = [head]
-    for r in rows:
-        age = r.get("age_s")
-        counters = r.get("counters") or {}
-        shown = " ".join(f"{k}={v}" for k, v in list(counters.items())[:max_counters])
-        if len(counters) > max_counters:
-            shown += f" (+{len(counters) - max_counters})"
-        lines.append((str(r["name"]), str(r["state"]), str(r["pid"] or "-"),
-                      "-" if r.get("restarts") is None else str(r["restarts"]),
-                      "-" if age is None else f"{age:.1f} s ago", shown))
-    widths = [max(len(l[i]) for l in lines) for i in range(len(head) - 1)]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(l[:-1], widths)) + "  " + l[-1] for l in lines)
-
-
-__all__ = ["Supervisor", "SupervisorError", "ConfigError", "collect_heartbeats", "status_rows",
-           "format_table", "DEFAULT_CONFIG", "STATES"]
+__all__ = ["Supervisor", "SupervisorError", "DEFAULT_CONFIG", "STATES"]

@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_status(url: str, listen_s: float, channel: str = "HEARTBEAT") -> int:
-    from ..supervisor import collect_heartbeats, format_table, status_rows
+    from ..status_view import collect_heartbeats, format_table, status_rows
     latest = collect_heartbeats(url, listen_s, channel)
     if not latest:
         print(f"no heartbeat on {channel} within {listen_s:g} s ({url})", file=sys.stderr)
@@ -50,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "status":
         return run_status(url, args.listen_s)
 
-    from ..supervisor import DEFAULT_CONFIG, Supervisor, SupervisorError, format_table
+    from ..status_view import format_table
+    from ..supervisor import DEFAULT_CONFIG, Supervisor, SupervisorError
     from ..supervisor_config import parse_var_items
     try:
         sup = Supervisor(args.config or DEFAULT_CONFIG, overrides=args.set, vars=parse_var_items(args.var),
