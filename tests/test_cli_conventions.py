@@ -24,7 +24,7 @@ CXX = {
     "tiltmap-mls-map": paths.REPO / "services/mls_map/mls_map.toml",
     "tiltmap-planes": paths.REPO / "services/planes/planes.toml",
     "tiltmap-projection2d": paths.REPO / "services/projection2d/projection2d.toml",
-    "tiltmap-nav": paths.REPO / "tools/nav/nav.toml",
+    "tiltmap-nav": paths.REPO / "services/nav/nav.toml",
 }
 PY = {"laser_driver": paths.REPO / "services/laser_driver/laser_driver.toml",
       "ptu_driver": paths.REPO / "services/ptu_driver/ptu_driver.toml"}

@@ -1,4 +1,4 @@
-"""tools/nav's robot and method from MRPT's own .ini: the shipped diff-drive .ini drives MRPT's
+"""services/nav's robot and method from MRPT's own .ini: the shipped diff-drive .ini drives MRPT's
 differential-drive simulator through the office without any pose coming within the robot's
 radius of an obstacle box or the pit; in robot mode (no simulator) the commands follow an
 odometry published on ROBOT_POSE, drop to zero within nav.odometry_timeout when it stops and come
@@ -21,7 +21,7 @@ from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, nav_path_t, pos
 GEOM = tg.GridGeometry(-1.0, -1.0, 0.05, 200, 160)
 ROBOT, FAR_SIDE = (2.0, 3.0), (6.3, 4.7)   # across the office, past the table
 ROBOT_SIZE, STEP = 0.5, 0.1                # projection2d.toml's robot height and step (m)
-DIFFDRIVE = paths.REPO / "tools/nav/diffdrive.ini"
+DIFFDRIVE = paths.REPO / "services/nav/diffdrive.ini"
 ODOMETRY_TIMEOUT = 0.5
 
 
@@ -49,7 +49,7 @@ def start(bus, body, *sets):
                            "NAV_CMD_VEL": pose2d_t, "HEARTBEAT": heartbeat_t})
     bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
                paths.REPO / "services/projection2d/projection2d.toml"], "projection2d")
-    args = [paths.binary("tiltmap-nav"), "--config", paths.REPO / "tools/nav/nav.toml"]
+    args = [paths.binary("tiltmap-nav"), "--config", paths.REPO / "services/nav/nav.toml"]
     for s in sets:
         args += ["--set", s]
     nav = bus.spawn(args, "nav")
@@ -216,7 +216,7 @@ def test_robot_mode_stops_when_the_odometry_goes_quiet(bus, office):
 
 
 def run_nav(*sets, timeout=20):
-    args = [str(paths.binary("tiltmap-nav")), "--config", str(paths.REPO / "tools/nav/nav.toml")]
+    args = [str(paths.binary("tiltmap-nav")), "--config", str(paths.REPO / "services/nav/nav.toml")]
     for s in sets:
         args += ["--set", s]
     return subprocess.run(args, capture_output=True, text=True, timeout=timeout)

@@ -1,4 +1,4 @@
-"""tools/nav on the bus: MRPT's PlannerSimple2D on the published NAV_GRID passes under the office
+"""services/nav on the bus: MRPT's PlannerSimple2D on the published NAV_GRID passes under the office
 table with a 0.5 m robot and around it with 1.0 m, never through the pit; MRPT's reactive navigator
 drives the simulated robot to the goal with no pose in an obstacle or a drop of the scene's truth;
 a second MRPT program loads nav_grid.gridmap from disk and reads the same cells."""
@@ -44,7 +44,7 @@ def start(bus, body, robot_xy=None):
                            "NAV_CMD_VEL": pose2d_t, "HEARTBEAT": heartbeat_t})
     bus.spawn([paths.binary("tiltmap-projection2d"), "--config",
                paths.REPO / "services/projection2d/projection2d.toml"], "projection2d")
-    nav = bus.spawn([paths.binary("tiltmap-nav"), "--config", paths.REPO / "tools/nav/nav.toml",
+    nav = bus.spawn([paths.binary("tiltmap-nav"), "--config", paths.REPO / "services/nav/nav.toml",
                      "--set", "nav.realtime_factor=0", "--set", f"nav.robot_radius={RADIUS * 1000:g}"], "nav")
     for name in ("projection2d", "nav"):
         listener.wait_for("HEARTBEAT", lambda m, n=name: m.name == n, timeout=15)

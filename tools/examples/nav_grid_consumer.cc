@@ -14,7 +14,7 @@
 // A diagonal step is taken only when both cells beside it are free too (no squeezing between two
 // obstacles that touch at a corner). The laser never sees the floor right round the robot, so on a
 // fresh grid the robot's free footprint sits in a ring of unknown cells: --through-unknown lets the
-// path cross unknown cells (tools/nav's default), never an obstacle or a drop. Exit code with
+// path cross unknown cells (services/nav's default), never an obstacle or a drop. Exit code with
 // --once: 0 a path (or no --goal), 1 no path, 3 the grid was refused (2 is a bad command line).
 #include <lcm/lcm-cpp.hpp>
 #include <tiltmap_lcm/nav_grid_t.hpp>

@@ -14,7 +14,7 @@ The path starts from the grid's own robot pose (robot_x_m, robot_y_m), or --star
 one of the 8 neighbours; a diagonal step only when both cells beside it are free too, so the path
 never squeezes between two obstacles touching at a corner. The laser never sees the floor right
 round the robot, so on a fresh grid the robot's free footprint sits in a ring of unknown cells:
---through-unknown lets the path cross unknown cells (tools/nav's default, nav.unknown_is_obstacle =
+--through-unknown lets the path cross unknown cells (services/nav's default, nav.unknown_is_obstacle =
 false), never an obstacle or a drop. Exit code with --once: 0 a path (or no --goal), 1 no path, 3
 the grid was refused (2 is a bad command line)."""
 from __future__ import annotations

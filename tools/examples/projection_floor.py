@@ -8,7 +8,7 @@ beam) more than a step below the floor; free = a support; unknown otherwise.
         --set 'projection2d.command=${python} tools/examples/projection_floor.py --set robot_size=${robot_size_mm}'
 
 It fills the classes, the heights and the counts, and leaves MRPT's serialized grid out
-(n_mrpt_bytes = 0): tools/nav and the nav_grid.gridmap file need it and will not have it.
+(n_mrpt_bytes = 0): services/nav and the nav_grid.gridmap file need it and will not have it.
 Parameters keep projection2d's names and units (mm)."""
 import zlib
 

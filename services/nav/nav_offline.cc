@@ -6,7 +6,7 @@
 //                       [--robot-radius R] [--unknown-is-obstacle] [--ini REACTIVE.ini]
 //
 // --ini: the reactive navigator's MRPT .ini (default: the shipped holonomic.ini); a relative name
-// is looked for in the working directory, then among the shipped examples (tools/nav/).
+// is looked for in the working directory, then among the shipped examples (services/nav/).
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>

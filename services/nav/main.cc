@@ -60,7 +60,7 @@ class NavService {
         max_steps_per_tick_(static_cast<int>(svc.config().get_int("nav.max_steps_per_tick", 40))),
         odometry_timeout_us_(static_cast<int64_t>(svc.config().get_double("nav.odometry_timeout", 0.5) * 1e6)) {
     const auto& c = svc.config();
-    start_ = {c.get_double("robot_pos_x", 0.0) / 1000.0, c.get_double("robot_pos_y", 0.0) / 1000.0,
+    start_ = {c.get_double("robot_pos_x", 2000.0) / 1000.0, c.get_double("robot_pos_y", 3000.0) / 1000.0,
               c.get_double("robot_angle", 0.0) * M_PI / 180.0};
     if (!(odometry_timeout_us_ > 0)) throw tiltmap::ConfigError("nav.odometry_timeout must be positive (s)");
   }

@@ -1,4 +1,4 @@
-# tools/nav: MRPT's own navigation on the bus (planner + reactive navigator on NAV_GRID).
+# services/nav: MRPT's own navigation on the bus (planner + reactive navigator on NAV_GRID).
 find_package(mrpt-nav REQUIRED)
 find_package(mrpt-maps REQUIRED)
 
