@@ -13,8 +13,8 @@ is about 0.36 m below the sensor, and the frame is pitched 3-5° against it).  W
 3DTK scans' own up (y, z once converted) picks the floor: the largest plane within 30° of it.
 
 What was measured on this data (2-core machine): the floor 0.27° from level, the ceiling 2.47 m
-above it, the corridor's two long walls (19 m and 15 m) 2.34 m apart and 0.02° from parallel; of
-the floor cells between them within 5 m of a sensor 58 % free (92 % over the first 5.4 m; beyond,
+above it and labelled so, the corridor's two long walls (19 m and 15 m) 2.34 m apart and 0.02° from parallel; of
+the floor cells between them within 5 m of a sensor 57 % free (92 % over the first 5.4 m; beyond,
 a false drop: see the xfail), the same files from two imports; an import takes 15-18 s, of which
 reading, posing and levelling 2-3 s, the map, planes and grid under 4 s, the output files the rest.
 Nothing is subsampled."""
@@ -152,12 +152,10 @@ def test_floor_is_level_at_zero_and_the_ceiling_above_it(corridor):
     assert len(ceiling["inliers"]) > 1000  # the corridor's ceiling, not a patch of it
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "planes stage: the ceiling label goes to the *highest* horizontal plane above the sensor whose "
-    "extent is at least ceiling_min_area (plane_detector.cc label_planes), not the largest: here a "
-    "368-block plane tilted 2.7° whose centre is 6 cm higher (z 2.50 m); the corridor's ceiling "
-    "itself (z 2.44 m, 5651 blocks) is then labelled 'table'"))
 def test_the_ceiling_is_labelled_ceiling(corridor):
+    """The corridor's ceiling (z 2.44 m, 5651 blocks), though a 368-block piece tilted 2.7° comes
+    out 6 cm higher: the planes stage labels the best supported plane above the sensor, not the
+    highest."""
     planes, sensors = planes_of(corridor[0]), sensors_of(corridor[0])
     assert the_ceiling(planes, sensors)["label"] == "ceiling"
 
@@ -225,12 +223,11 @@ def free_floor_between_walls(run) -> tuple[float, dict]:
     "the data's odometry-grade poses: once posed, the three scans' floors are 1-2° apart in pitch "
     "and 4-10 cm in height, so no one plane is every scan's floor; levelled on the fused floor, the "
     "floor 5.5-8.5 m ahead (seen from 3-8 m away at grazing angles) lies 13-29 cm (median) below "
-    "z = 0 in every scan, though within 10 cm of each scan's own near floor in its own frame, and "
-    "projection2d rightly classes a floor more than its 10 cm step below z = 0 as a drop (negative "
-    "obstacle). Measured 58 % free (the first 5.4 m: 92 %); levelled on the first scan instead "
-    "about 70 %, each scan on its own floor 60 %. Waits for the ground by reachability in "
-    "projection2d (a floor that sags smoothly by a few degrees is ground the robot reaches, not a "
-    "drop below z = 0), or poses refined by scan matching"))
+    "z = 0 in every scan, though within 10 cm of each scan's own near floor in its own frame. The "
+    "ground by reachability does not reach it: it is seen as separate scan lines, each a little "
+    "lower, and the cells beyond the near floor read as lower than its ground by more than a step "
+    "(negative obstacles). Measured 57 % free (the first 5.4 m: 92 %). Waits for poses refined by "
+    "scan matching, or a ground that follows a floor seen only as sparse lines"))
 def test_the_floor_between_the_walls_is_free(corridor):
     fraction, counts = free_floor_between_walls(corridor[0])
     assert fraction >= 0.9, counts

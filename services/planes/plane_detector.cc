@@ -875,18 +875,25 @@ void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
       if (floor < 0 || p.inliers.size() > planes[floor].inliers.size()) floor = int(k);
     }
   const double floor_z = floor >= 0 ? planes[floor].point.z() : -INFINITY;
+  // The ceiling is the best supported horizontal plane above the sensor of at least
+  // ceiling_min_area (not the highest: a piece of it seen at a grazing angle, a light fitting, can
+  // come out a few cm higher and tilted by a degree or two), and so is what lies above it or
+  // within a step below it (its other pieces, a recess); what is lower is a table top's
+  // underside, a shelf board (table).
   int ceiling = -1;
   for (size_t k = 0; k < planes.size(); ++k) {
     const Plane& p = planes[k];
     if (!horizontal(p) || p.point.z() <= opt.sensor_height_m || area(p) < opt.ceiling_min_area_m2) continue;
-    if (ceiling < 0 || p.point.z() > planes[ceiling].point.z()) ceiling = int(k);
+    if (ceiling < 0 || p.inliers.size() > planes[ceiling].inliers.size()) ceiling = int(k);
   }
   // A floor is within a step of the main floor or below it (a pit, stairs down).
   constexpr double kStep = 0.05;
+  const double ceiling_z = ceiling >= 0 ? planes[ceiling].point.z() : INFINITY;
   for (size_t k = 0; k < planes.size(); ++k) {
     Plane& p = planes[k];
     if (horizontal(p)) {
-      if (int(k) == ceiling) p.label = Label::kCeiling;
+      if (int(k) == ceiling || (p.point.z() > opt.sensor_height_m && p.point.z() >= ceiling_z - kStep))
+        p.label = Label::kCeiling;
       else if (floor >= 0 && p.point.z() <= floor_z + kStep) p.label = Label::kFloor;
       else p.label = Label::kTable;
     } else if (std::fabs(p.normal.z()) <= sin_l) {

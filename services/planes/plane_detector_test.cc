@@ -366,3 +366,28 @@ TEST(CandidatesNeeded, ThesisExample) {
   // A third of the blocks needs 122 candidates for 0.99 (thesis §6.5 step 5).
   EXPECT_NEAR(tp::candidates_needed(1, 3, 0.99), 122.0, 0.5);
 }
+
+// The ceiling is the best supported plane above the sensor, not the highest: a small piece seen
+// at a grazing angle 6 cm higher (the real corridor's case) is a piece of the ceiling too, and a
+// table top's underside above the sensor stays a table.
+TEST(LabelPlanes, TheCeilingIsTheBestSupportedPlaneAboveTheSensor) {
+  auto horizontal = [](double z, int inliers, double side) {
+    tp::Plane p;
+    p.point = Eigen::Vector3d(0, 0, z);
+    p.normal = Eigen::Vector3d(0, 0, -1);
+    p.inliers.assign(static_cast<size_t>(inliers), 0);
+    p.min_u = p.min_v = -side / 2;
+    p.max_u = p.max_v = side / 2;
+    return p;
+  };
+  std::vector<tp::Plane> planes = {horizontal(2.44, 5651, 8.0), horizontal(2.50, 368, 1.5),
+                                   horizontal(0.85, 300, 1.2), horizontal(0.0, 9000, 9.0)};
+  planes[3].normal = Eigen::Vector3d(0, 0, 1);
+  tp::PlaneOptions opt;
+  opt.sensor_height_m = 0.6;
+  tp::label_planes(planes, opt);
+  EXPECT_EQ(planes[0].label, tp::Label::kCeiling);
+  EXPECT_EQ(planes[1].label, tp::Label::kCeiling);
+  EXPECT_EQ(planes[2].label, tp::Label::kTable);
+  EXPECT_EQ(planes[3].label, tp::Label::kFloor);
+}
