@@ -1,5 +1,6 @@
 """One codec per format, in one place per language: the map server's checkpoint, blocks.csv, the
-nav grid (the NAV_GRID message's blobs and the files a run writes).  Each format's tell-tale (its
+nav grid (the NAV_GRID message's blobs and the files a run writes), and the check of an LCM message
+as it arrives (C++: Service::subscribe_checked; Python: tiltmap.stage.decode_message).  Each format's tell-tale (its
 magic, a CSV parser, inflating a grid's blobs, parsing nav_grid.yaml) may appear only in that
 format's codec; a second reader anywhere in the project's code (services/, tools/, bench/) fails
 this test.  The tests themselves are left out: some read a format on purpose without the codec,
@@ -27,6 +28,10 @@ RULES = {
                                 {"tools/tiltmap/nav_io.py", "tools/examples/nav_grid_consumer.py"}),
     "nav grid blobs (C++)": ((".cc", ".h"), re.compile(r"zlib_decompress\([^)]*\b(classes|mrpt_gridmap)\b"),
                              {"services/projection2d/nav_grid_codec.cc"}),
+    # an LCM handler that decodes the raw buffer itself (the one decode check is
+    # Service::subscribe_checked; the example consumer stands alone on purpose)
+    "LCM message check (C++)": ((".cc", ".h"), re.compile(r"rbuf->data\b"),
+                                {"services/common/tiltmap/service.h", "tools/examples/nav_grid_consumer.cc"}),
     "nav_grid.yaml (Python)": ((".py",), re.compile(r"nav_grid\.yaml\"\)\.read_text|# tiltmap:\"\)"),
                                {"tools/tiltmap/nav_io.py"}),
 }

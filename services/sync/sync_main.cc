@@ -3,7 +3,8 @@
 #include <exception>
 #include <iostream>
 
-#include "synchronizer.h"
+#include "sync_options.h"
+#include "sync_process.h"
 #include "tiltmap/config.h"
 #include "tiltmap/service.h"
 
@@ -12,7 +13,7 @@ int main(int argc, char** argv) {
     tiltmap::Config config = tiltmap::Config::from_args(argc, argv);
     tiltmap::sync::SyncOptions options = tiltmap::sync::SyncOptions::from_config(config);
     tiltmap::Service svc("sync", config);
-    tiltmap::sync::Synchronizer sync(svc, options);
+    tiltmap::sync::SyncProcess sync(svc, options);
     sync.subscribe();
     // Every key is read by now: --help prints them, an unknown one is refused before the lost
     // sweep's state file is touched.

@@ -51,21 +51,30 @@ class Service {
   // decoded here: one that does not decode as T (a short buffer, another type's hash, a negative
   // array length, which makes the generated code throw) is counted under the one counter every
   // service uses for it, "rejected_decode", and logged with its channel and size instead of being
-  // dropped silently inside LCM.  Every C++ subscription goes through here.  The handler may take
-  // the message as `const T*` or, to move from it, as `T*`.
+  // dropped silently inside LCM.  Every C++ subscription goes through here.  The handler takes the
+  // message as `const T*` or, to move from it, as `T*` (with the buffer and the channel), or as
+  // `const T&` alone.  queue_capacity > 0 bounds the messages LCM keeps waiting on the channel.
   template <class T, class C>
   void subscribe_checked(const std::string& channel,
-                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, const T*), C* obj) {
-    subscribe_decoded<T>(channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) {
-      (obj->*method)(rbuf, ch, msg);
-    });
+                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, const T*), C* obj,
+                         int queue_capacity = 0) {
+    subscribe_decoded<T>(
+        channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
+        queue_capacity);
   }
   template <class T, class C>
   void subscribe_checked(const std::string& channel,
-                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, T*), C* obj) {
-    subscribe_decoded<T>(channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) {
-      (obj->*method)(rbuf, ch, msg);
-    });
+                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, T*), C* obj,
+                         int queue_capacity = 0) {
+    subscribe_decoded<T>(
+        channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
+        queue_capacity);
+  }
+  template <class T, class C>
+  void subscribe_checked(const std::string& channel, void (C::*method)(const T&), C* obj, int queue_capacity = 0) {
+    subscribe_decoded<T>(
+        channel, [method, obj](const lcm::ReceiveBuffer*, const std::string&, T* msg) { (obj->*method)(*msg); },
+        queue_capacity);
   }
 
   // Dispatches messages until SIGINT/SIGTERM; `on_tick(now)` runs at least every `tick_ms`.
@@ -86,7 +95,7 @@ class Service {
   std::unique_ptr<lcm::LCM> lcm_;
   std::unique_ptr<Heartbeat> heartbeat_;
   template <class T, class F>
-  void subscribe_decoded(const std::string& channel, F handler) {
+  void subscribe_decoded(const std::string& channel, F handler, int queue_capacity) {
     auto raw = std::make_unique<RawHandler>();
     raw->fn = [this, handler](const lcm::ReceiveBuffer* rbuf, const std::string& ch) {
       T msg;
@@ -103,7 +112,8 @@ class Service {
       }
       handler(rbuf, ch, &msg);
     };
-    lcm_->subscribe(channel, &RawHandler::handle, raw.get());
+    lcm::Subscription* sub = lcm_->subscribe(channel, &RawHandler::handle, raw.get());
+    if (queue_capacity > 0) sub->setQueueCapacity(queue_capacity);
     raw_handlers_.push_back(std::move(raw));
   }
   struct RawHandler {
