@@ -200,7 +200,7 @@ def write_outputs(out: Path, collected: Collected, log_path: Path | None, params
     formats other tools open (export_formats: points.pcd, blocks.ply, map.bt).  `point_attributes`:
     optional per-point arrays ("rgb" uint32 0x00RRGGBB, "intensity" float32) in the order the
     points went out on POINTS, for points.pcd."""
-    from . import export_formats, mls_io, nav_io, planes_io, points_npz, render
+    from . import export_formats, mls_io, nav_io, planes_io, points_npz, render, rig_check
     from .snapshot import decode_snapshot
 
     out.mkdir(parents=True, exist_ok=True)
@@ -237,6 +237,7 @@ def write_outputs(out: Path, collected: Collected, log_path: Path | None, params
     }
     if collected.planes is not None:
         summary["timings_s"]["planes_compute_s"] = collected.planes.compute_ms / 1000.0
+    summary["rig_check"] = rig_check.check_run(out, params.get("noise_scale", 1.0))
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     return summary
 
@@ -343,6 +344,8 @@ def run_session(command: str, out: Path, feed, *, config: Path = DEFAULT_CONFIG,
     summary["timings_s"]["write_outputs_s"] = time.monotonic() - t0
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     print_table(summary, out)
+    from .rig_check import print_warning
+    print_warning(summary.get("rig_check"), command)
     return 0
 
 
