@@ -497,6 +497,7 @@ const char* label_name(Label label) {
     case Label::kCeiling: return "ceiling";
     case Label::kWall: return "wall";
     case Label::kTable: return "table";
+    case Label::kRamp: return "ramp";
     default: return "other";
   }
 }
@@ -858,8 +859,9 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
 }
 
 void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
-  const double cos_l = std::cos(opt.label_angle_rad), sin_l = std::sin(opt.label_angle_rad);
-  auto horizontal = [&](const Plane& p) { return std::fabs(p.normal.z()) >= cos_l; };
+  const double sin_l = std::sin(opt.label_angle_rad);
+  const double cos_h = std::cos(opt.ramp_min_slope_rad), cos_r = std::cos(opt.ramp_max_slope_rad);
+  auto horizontal = [&](const Plane& p) { return std::fabs(p.normal.z()) > cos_h; };
   auto area = [](const Plane& p) { return (p.max_u - p.min_u) * (p.max_v - p.min_v); };
   int floor = -1;
   for (size_t k = 0; k < planes.size(); ++k) {
@@ -900,6 +902,40 @@ void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
       p.label = Label::kWall;
     } else {
       p.label = Label::kOther;
+    }
+  }
+  // Ramps: sloped between ramp_min_slope and ramp_max_slope, seen from above (the normal, turned
+  // towards the sensor's height, points up), with the low edge of their extent within a step of
+  // the floor or of a ramp's high edge (a ramp in two pieces, a landing between two ramps).  A
+  // sloped plane elsewhere (a desk's tilted top, a roof light) stays `other`.
+  auto z_range = [](const Plane& p) {
+    double lo = INFINITY, hi = -INFINITY;
+    for (double u : {p.min_u, p.max_u})
+      for (double v : {p.min_v, p.max_v}) {
+        const double z = (p.point + u * p.axis_u + v * p.axis_v).z();
+        lo = std::min(lo, z), hi = std::max(hi, z);
+      }
+    return std::pair<double, double>(lo, hi);
+  };
+  // A horizontal plane seen from above at a ramp's high edge is a floor too: the platform, the
+  // dock, the landing the ramp leads to (and a ramp may start from it).
+  std::vector<double> tops;  // the high edges a ramp may start from
+  if (floor >= 0) tops.push_back(floor_z);
+  auto near_top = [&](double z) {
+    return std::any_of(tops.begin(), tops.end(), [&](double t) { return std::fabs(z - t) <= 2 * kStep; });
+  };
+  for (bool grew = true; grew;) {
+    grew = false;
+    for (Plane& p : planes) {
+      if (p.label == Label::kOther && p.normal.z() >= cos_r && p.normal.z() <= cos_h && near_top(z_range(p).first)) {
+        p.label = Label::kRamp;
+        tops.push_back(z_range(p).second);
+        grew = true;
+      } else if (p.label == Label::kTable && p.normal.z() > 0 && tops.size() > 1 && near_top(p.point.z())) {
+        p.label = Label::kFloor;
+        tops.push_back(p.point.z());
+        grew = true;
+      }
     }
   }
 }

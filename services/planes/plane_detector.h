@@ -25,7 +25,7 @@ struct Block {
   Eigen::Vector3d centre() const { return {x, y, z - 0.5 * height}; }
 };
 
-enum class Label : int8_t { kOther = 0, kFloor = 1, kCeiling = 2, kWall = 3, kTable = 4 };
+enum class Label : int8_t { kOther = 0, kFloor = 1, kCeiling = 2, kWall = 3, kTable = 4, kRamp = 5 };
 const char* label_name(Label label);
 
 // docs/design.md §7 parameters in SI units (the TOML holds degrees and mm; the process converts).
@@ -50,8 +50,12 @@ struct PlaneOptions {
   // from horizontal / vertical a plane may be to count as such, the smallest ceiling.
   double sensor_height_m = 1.0;
   double floor_max_abs_z_m = 0.25;
-  double label_angle_rad = 10.0 * 3.14159265358979323846 / 180.0;
+  double label_angle_rad = 10.0 * 3.14159265358979323846 / 180.0;  // walls: within it of vertical
   double ceiling_min_area_m2 = 1.0;
+  // A plane sloped at least ramp_min_slope is no longer horizontal; up to ramp_max_slope, seen from
+  // above and starting at the floor (or at another ramp's top), it is a ramp.
+  double ramp_min_slope_rad = 3.0 * 3.14159265358979323846 / 180.0;
+  double ramp_max_slope_rad = 20.0 * 3.14159265358979323846 / 180.0;
 };
 
 struct Plane {

@@ -391,3 +391,41 @@ TEST(LabelPlanes, TheCeilingIsTheBestSupportedPlaneAboveTheSensor) {
   EXPECT_EQ(planes[2].label, tp::Label::kTable);
   EXPECT_EQ(planes[3].label, tp::Label::kFloor);
 }
+
+// A ramp: sloped 3-20°, seen from above, starting at the floor (or at another ramp's top); a
+// sloped plane elsewhere stays `other`, a plane sloped less than 3° is horizontal; the platform at
+// a ramp's top is floor.
+TEST(LabelPlanes, ARampStartsAtTheFloor) {
+  auto sloped = [](double deg, Eigen::Vector3d centre, double half_u) {
+    tp::Plane p;
+    const double a = deg * M_PI / 180;
+    p.normal = Eigen::Vector3d(-std::sin(a), 0, std::cos(a));
+    p.axis_u = Eigen::Vector3d(std::cos(a), 0, std::sin(a));
+    p.axis_v = Eigen::Vector3d(0, 1, 0);
+    p.point = centre;
+    p.min_u = -half_u, p.max_u = half_u, p.min_v = -0.5, p.max_v = 0.5;
+    p.inliers.assign(200, 0);
+    return p;
+  };
+  const double a = 8 * M_PI / 180, half = 1.0;
+  std::vector<tp::Plane> planes = {
+      sloped(0, {0, 0, 0}, 4.0),                                                    // the floor
+      sloped(8, {2 + half * std::cos(a), 0, half * std::sin(a)}, half),             // ramp from the floor
+      sloped(8, {2 + 3 * half * std::cos(a), 0, 3 * half * std::sin(a)}, half),     // its second piece
+      sloped(12, {0, 3, 0.75}, 0.4),                                                // a desk's tilted top
+      sloped(2, {0, -3, 0.01}, 1.0),                                                // a floor 2° off
+      sloped(0, {2 + 4 * half * std::cos(a) + 0.6, 0, 4 * half * std::sin(a)}, 0.6),  // the platform
+      sloped(0, {-2, 3, 0.75}, 0.5),                                                // a table top
+  };
+  tp::PlaneOptions opt;
+  opt.sensor_height_m = 1.0;
+  tp::label_planes(planes, opt);
+  EXPECT_EQ(planes[0].label, tp::Label::kFloor);
+  EXPECT_EQ(planes[1].label, tp::Label::kRamp);
+  EXPECT_EQ(planes[2].label, tp::Label::kRamp);
+  EXPECT_EQ(planes[3].label, tp::Label::kOther);
+  EXPECT_EQ(planes[4].label, tp::Label::kFloor);
+  EXPECT_EQ(planes[5].label, tp::Label::kFloor);  // at the ramp's top: ground it leads to
+  EXPECT_EQ(planes[6].label, tp::Label::kTable);  // 0.75 m: not at any ramp's top
+  EXPECT_STREQ(tp::label_name(tp::Label::kRamp), "ramp");
+}

@@ -120,6 +120,11 @@ PlaneOptions options_from_config(const Config& c) {
   o.floor_max_abs_z_m = c.get_double("planes.floor_max_abs_z", 250.0) / 1000.0;
   o.label_angle_rad = c.get_double("planes.label_angle", 10.0) * kDeg;
   o.ceiling_min_area_m2 = c.get_double("planes.ceiling_min_area", 1.0);
+  o.ramp_min_slope_rad = c.get_double("planes.ramp_min_slope", 3.0) * kDeg;
+  o.ramp_max_slope_rad = c.get_double("planes.ramp_max_slope", 20.0) * kDeg;
+  if (!(o.ramp_min_slope_rad > 0 && o.ramp_min_slope_rad < o.ramp_max_slope_rad &&
+        o.ramp_max_slope_rad < 90 * kDeg - o.label_angle_rad))
+    throw ConfigError("planes.ramp_min_slope and ramp_max_slope must satisfy 0 < min < max < 90 - label_angle (deg)");
   if (!(o.max_angle_rad > 0 && o.max_angle_rad < 90 * kDeg)) throw ConfigError("planes.max_angle must be in (0, 90) deg");
   if (!(o.epsilon_m > 0)) throw ConfigError("planes.epsilon must be positive");
   if (!(o.probability > 0 && o.probability < 1)) throw ConfigError("planes.probability must be in (0, 1)");

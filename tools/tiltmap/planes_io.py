@@ -4,7 +4,7 @@ scene (its faces or a simulated sweep) and the match of found planes against the
 
 planes.json is a list, one object per plane:
   {"id", "point": [x, y, z], "normal": [nx, ny, nz], "inliers": [block indices], "rms" (m),
-   "label": floor|ceiling|wall|table|other,
+   "label": floor|ceiling|wall|table|ramp|other,
    "extent": {"axis_u", "axis_v", "min_u", "max_u", "min_v", "max_v", "corners": 4 x [x, y, z]}}
 Block indices count rows of the snapshot's block list, which is also the row order of blocks.csv.
 """
@@ -16,7 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-LABELS = {0: "other", 1: "floor", 2: "ceiling", 3: "wall", 4: "table"}
+def _labels() -> dict[int, str]:
+    from tiltmap_lcm import plane_t
+    return {plane_t.OTHER: "other", plane_t.FLOOR: "floor", plane_t.CEILING: "ceiling", plane_t.WALL: "wall",
+            plane_t.TABLE: "table", plane_t.RAMP: "ramp"}
+
+
+LABELS = _labels()           # plane_t's label codes -> names: the one map (render, the viewer use it)
 LABEL_CODES = {v: k for k, v in LABELS.items()}
 
 
@@ -245,7 +251,7 @@ def judge(scene, blocks: dict[str, np.ndarray], planes: list[dict], min_blocks: 
     """How the planes answer the truth: every face with >= min_blocks blocks must be matched by a
     plane within max_angle_deg and max_offset_m (`missed` lists the others); a plane that matches
     no face at all is `false`; `mislabelled` lists (face, plane label) for matched major faces whose
-    label is floor/wall/ceiling/table and differs."""
+    label is floor/wall/ceiling/table/ramp and differs."""
     faces = face_block_counts(scene, blocks)
     major = [(f, n) for f, n in faces if n >= min_blocks]
     found, missed, mislabelled = [], [], []
@@ -258,7 +264,7 @@ def judge(scene, blocks: dict[str, np.ndarray], planes: list[dict], min_blocks: 
         errs = plane_face_errors(p, f)
         found.append({"face": f.box, "normal": f.normal.round(3).tolist(), "blocks": n, "plane": p["id"],
                       "angle_deg": errs[0], "offset_m": errs[1], "label": p["label"], "truth": f.label})
-        if f.label in ("floor", "wall", "ceiling", "table") and p["label"] != f.label:
+        if f.label in ("floor", "wall", "ceiling", "table", "ramp") and p["label"] != f.label:
             mislabelled.append((f.box, f.label, p["label"]))
     all_faces = [f for f, _ in faces]
     false = [p["id"] for p in planes

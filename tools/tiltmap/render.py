@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .planes_io import LABELS as LABEL_NAMES  # plane_t's label code -> name
 from .png import GLYPH_H, KIND_RGB, NO_PLANE_RGB, PLANE_RGB, draw_text, text_width, write_png
 
 RED = KIND_RGB["vertical"]           # vertical blocks (docs/design.md §8); the palette is png.py's
@@ -22,7 +23,6 @@ BLUE = KIND_RGB["horizontal"]        # horizontal blocks
 GREY = NO_PLANE_RGB                  # blocks in no plane
 BACKGROUND = (255, 255, 255)
 PLANE_PALETTE = list(PLANE_RGB)
-LABEL_NAMES = {0: "other", 1: "floor", 2: "ceiling", 3: "wall", 4: "table"}
 # Brightness of the three visible face orientations: top, the side facing ±x, the side facing ±y.
 SHADE = np.array([1.0, 0.86, 0.70], dtype=np.float32)
 EDGE_SHADE = 0.78

@@ -18,6 +18,9 @@ import numpy as np
 from .jsonfile import read_json
 
 LABELS = ("floor", "wall", "ceiling", "table", "obstacle", "other")
+# An upward face sloped between these (cosines of 3° and 20°: planes.toml's ramp_min_slope and
+# ramp_max_slope) is a ramp's surface.
+RAMP_COS = (math.cos(math.radians(3.0)), math.cos(math.radians(20.0)))
 
 # URG-04LX (docs/design.md §3)
 STEPS_PER_REV = 1024
@@ -295,7 +298,8 @@ class Scene:
 
     def faces(self, t: float | None = None) -> list[Face]:
         """The six faces of every visible box, as planes with extents and labels.  The upward face of
-        an `obstacle` is labelled `table` (a horizontal surface), as the scene format says."""
+        an `obstacle` is labelled `table` (a horizontal surface), as the scene format says; an upward
+        face sloped 3-20° (a ramp's surface) is labelled `ramp`, as the planes stage labels it."""
         out = []
         for box in self.visible_boxes(t):
             for axis in range(3):
@@ -306,6 +310,8 @@ class Scene:
                     label = box.label
                     if label == "obstacle" and n[2] > 0.99:
                         label = "table"
+                    elif RAMP_COS[1] <= n[2] <= RAMP_COS[0]:
+                        label = "ramp"
                     out.append(Face(box.name, label, n, float(n @ c), c,
                                     box.rotation[:, others[0]], box.rotation[:, others[1]],
                                     float(box.half[others[0]]), float(box.half[others[1]])))

@@ -26,6 +26,7 @@ import numpy as np
 
 from . import websocket as ws
 from .paths import REPO
+from .planes_io import LABELS as PLANE_LABELS  # plane_t's label code -> name
 from .png import palette
 
 VIEWER_DIR = REPO / "tools" / "viewer"
@@ -43,7 +44,6 @@ CHANNELS = {
     "ptu": "PTU_STATE", "sweep": "SWEEP_STATUS", "heartbeat": "HEARTBEAT", "points": "POINTS",
 }
 SWEEP_STATES = {0: "idle", 1: "moving to start", 2: "sweeping", 3: "done", 4: "failed"}
-PLANE_LABELS = {0: "other", 1: "floor", 2: "ceiling", 3: "wall", 4: "table"}
 
 
 def pack_binary(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
