@@ -101,22 +101,19 @@ test: setup sanitize nosimd
 	@t0=$$(date +%s); tools/netns-run tests/run $(PYTEST_ARGS); r=$$?; \
 	  echo "make test: pytest $$(( $$(date +%s) - t0 )) s"; exit $$r
 
-# The quick loop (under 90 s): the C++ unit tests and the Python tests that need neither a whole
-# pipeline run nor a timing figure: protocols, parsers, codecs, devsim's physics, the judges.
-FAST_TESTS := test_cli_conventions test_devsim_ptu test_devsim_urg test_devsim_world test_export_formats \
-	test_fuzz_drivers test_fuzz_parsers test_judge test_laser_scip test_lcm_roundtrip test_planes_accuracy \
-	test_png test_ptu_physics test_ptu_protocol test_scene test_spy_types test_standalone test_stopflag \
-	test_one_codec_per_format test_supervisor_config test_sync_common test_sync_points_npz test_viewer_protocol
+# The quick loop (under 90 s): the C++ unit tests and the Python tests in tests/unit, the ones that
+# need neither a whole pipeline run nor a timing figure: protocols, parsers, codecs, devsim's
+# physics, the judges (tests/system holds the rest: services, devsim, pipelines, timing figures).
 test-fast: setup
 	@t0=$$(date +%s); (cd $(BUILD)/cmake && ctest --output-on-failure -j $(JOBS)) && \
-	  tools/netns-run $(PY) -m pytest -q -n $${TILTMAP_TEST_WORKERS:-4} $(FAST_TESTS:%=tests/%.py) $(PYTEST_ARGS); \
+	  tools/netns-run $(PY) -m pytest -q -n $${TILTMAP_TEST_WORKERS:-4} tests/unit $(PYTEST_ARGS); \
 	  r=$$?; echo "make test-fast: $$(( $$(date +%s) - t0 )) s"; exit $$r
 
 # Regenerates the replay tests' golden digests (tests/data/golden.json) on purpose, after a change of
 # output that is meant; commit the file with the change that explains it.
 golden: setup
-	TILTMAP_UPDATE_GOLDEN=1 tools/netns-run $(PY) -m pytest -q tests/test_mls_replay.py \
-	  tests/test_sync_replay.py tests/test_projection_replay.py -k "identical"
+	TILTMAP_UPDATE_GOLDEN=1 tools/netns-run $(PY) -m pytest -q tests/system/test_mls_replay.py \
+	  tests/system/test_sync_replay.py tests/system/test_projection_replay.py -k "identical"
 
 bench: setup
 	tools/netns-run $(PY) bench/run_all.py

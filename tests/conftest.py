@@ -18,7 +18,7 @@ def pytest_addoption(parser):
     parser.addoption("--soak-minutes", type=float, default=3.0,
                      help="length of the soak test (make test: 3, make soak: 30)")
     parser.addoption("--rooms", type=int, default=5,
-                     help="random rooms (seeds 0..N-1) mapped and judged by tests/test_random_rooms.py "
+                     help="random rooms (seeds 0..N-1) mapped and judged by tests/system/test_random_rooms.py "
                           "(make test: 5)")
 
 

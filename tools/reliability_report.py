@@ -21,8 +21,9 @@ from collections import defaultdict
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-TESTS = ["tests/test_fuzz_parsers.py", "tests/test_fuzz_drivers.py", "tests/test_fuzz_services.py",
-         "tests/test_reliability_crashes.py", "tests/test_load.py", "tests/test_soak.py", "tests/test_multihost.py"]
+TESTS = ["tests/unit/test_fuzz_parsers.py", "tests/unit/test_fuzz_drivers.py", "tests/system/test_fuzz_services.py",
+         "tests/system/test_reliability_crashes.py", "tests/system/test_load.py", "tests/system/test_soak.py",
+         "tests/system/test_multihost.py"]
 
 
 def run_suite(out: Path, only: str | None, soak_minutes: float | None) -> int:

@@ -1,5 +1,5 @@
 """Judging an MLS map against a scene's ground truth, and the recorded sweeps the tests and the
-benchmark feed it (bench/mls/run, tests/test_mls_*.py).
+benchmark feed it (bench/mls/run, tests/system/test_mls_*.py).
 
 Sweeps come from the scene's own geometry (tiltmap.scene.synthetic_sweep: the simulator's beam
 model, exact ranges); the map is built offline by `tiltmap-mls-map --replay LOG --replay-out FILE`,

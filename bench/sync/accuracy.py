@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "tests" / "unit"))
 
 from test_sync_common import (alg2_displacement, chain_available, counters, run_chain_sweep,  # noqa: E402
                               truth_errors)

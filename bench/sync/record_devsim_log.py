@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "tests" / "unit"))
 
 from test_sync_common import run_chain_sweep  # noqa: E402
 from tiltmap import paths  # noqa: E402

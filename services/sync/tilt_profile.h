@@ -5,7 +5,7 @@
 // (v <= vb), triangle (the move is too short to reach v) and trapezoid.  A move that replaces one
 // in its middle starts at the speed the axis already had along the new direction (start_speed;
 // negative: going the other way).  The mid-move model is the one of the PTU driver
-// (services/ptu_driver/profile.py), judged against devsim's own stepper physics by tests/test_ptu_physics.py:
+// (services/ptu_driver/profile.py), judged against devsim's own stepper physics by tests/unit/test_ptu_physics.py:
 //   - v <= vb: constant speed v from the start, whatever the axis was doing;
 //   - going away faster than vb: brake at a to vb, stop, then start again from rest;
 //   - otherwise from w = max(start_speed, vb): accelerate or brake at a to v, cruise, brake at a to

@@ -1,5 +1,5 @@
 # tiltmap-lcm-roundtrip: for every type in lcmtypes/, decodes RT_IN_<type> as that type, encodes
-# it again and publishes RT_OUT_<type> (tests/test_lcm_roundtrip.py).  The type table is generated
+# it again and publishes RT_OUT_<type> (tests/unit/test_lcm_roundtrip.py).  The type table is generated
 # from the .lcm file names at configure time (the glob re-runs when a file is added), so a new
 # type is covered without editing anything here.
 file(GLOB RT_LCM_FILES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/lcmtypes/*.lcm)

@@ -1,6 +1,6 @@
 # Independent clients for devsim's emulators: MRPT's own drivers (Debian libmrpt-hwdrivers),
 # not ours, so they prove the emulators speak the real protocols.  Driven by
-# tests/test_devsim_mrpt.py.  Skipped quietly when MRPT's hwdrivers are not installed.
+# tests/system/test_devsim_mrpt.py.  Skipped quietly when MRPT's hwdrivers are not installed.
 find_package(mrpt-hwdrivers QUIET)
 if(mrpt-hwdrivers_FOUND)
   add_executable(tiltmap-mrpt-clients mrpt_clients.cc)

@@ -1,5 +1,5 @@
 # tiltmap-octomap-reader: reads a .bt with liboctomap itself (no tiltmap code), for
-# tests/test_export_formats.py to judge the map.bt a run writes.
+# tests/unit/test_export_formats.py to judge the map.bt a run writes.
 find_package(octomap QUIET)
 if(octomap_FOUND)
   add_executable(tiltmap-octomap-reader octomap_reader.cc)

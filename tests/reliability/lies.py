@@ -1,6 +1,6 @@
 """Messages that decode but lie, messages whose lengths disagree, and raw garbage, for any
 tiltmap_lcm type (generic: walks the generated Python type's __slots__ / __typenames__ /
-__dimensions__), used by tests/test_fuzz_services.py and tools/reliability_report.py.
+__dimensions__), used by tests/system/test_fuzz_services.py and tools/reliability_report.py.
 
     gen = Liar(seed)
     gen.decodable(point_cloud_t)   -> bytes: counts agree with arrays, values lie (NaN, Inf,

@@ -3,11 +3,14 @@ line, and the process keeps serving."""
 from __future__ import annotations
 
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))  # test_sync_common
 from test_sync_common import (DEG, latest_counters, make_motion, make_pose, make_scan, make_state,
                               now_us, spawn_sync, sync_binary, wait_ready)
 from tiltmap_lcm import heartbeat_t, point_cloud_t, sweep_request_t, sweep_status_t

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).with_name("reliability")))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reliability"))
 import metrics  # noqa: E402
 from lies import Liar, lengths_disagree, semantic_all  # noqa: E402
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "data"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
 import viewer_synth as vs  # noqa: E402
 
 from tiltmap import lcmlog  # noqa: E402
@@ -24,7 +24,7 @@ from tiltmap.snapshot import decode_snapshot, encode_snapshot  # noqa: E402
 from tiltmap.viewer_server import Client, Translator, ViewerServer, pack_binary, unpack_binary  # noqa: E402
 from tiltmap_lcm import mls_snapshot_t, nav_grid_t, plane_list_t  # noqa: E402
 
-LOG = Path(__file__).parent / "data" / "viewer_office.lcmlog"
+LOG = Path(__file__).resolve().parents[1] / "data" / "viewer_office.lcmlog"
 
 
 # ------------------------------------------------------------------ RFC 6455

@@ -4,13 +4,15 @@ through projection2d twice with lcm-logplayer gives byte-identical NAV_GRID mess
 from __future__ import annotations
 
 import subprocess
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # golden.py
 import golden
 from tiltmap import nav_io, paths
 from tiltmap_lcm import heartbeat_t, nav_grid_t
 
-LOG = Path(__file__).resolve().parent / "data" / "projection_replay.lcmlog"
+LOG = Path(__file__).resolve().parents[1] / "data" / "projection_replay.lcmlog"
 PLAYER = paths.REPO / ".venv" / "bin" / "lcm-logplayer"
 
 

@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "data"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
 import viewer_synth as vs  # noqa: E402
 
 from tiltmap.png import read_png  # noqa: E402
 from tiltmap.render import (BLUE, PLANE_PALETTE, RED, BlockColumns, RenderError,  # noqa: E402
                             render_image, render_map)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def reds(img):

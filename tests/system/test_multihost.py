@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).with_name("reliability")))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reliability"))
 import metrics  # noqa: E402
 import pipeline_harness as H  # noqa: E402
 

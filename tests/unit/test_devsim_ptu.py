@@ -1,6 +1,6 @@
 """devsim's PTU-46 emulator on a real pty through pyserial: the ASCII command set byte for byte,
 limits, await, slaved execution, halt, reset, and the motion (devsim's own stepper physics)
-against the DESIGN §4 formulas.  tests/test_ptu_physics.py judges the driver's model by it."""
+against the DESIGN §4 formulas.  tests/unit/test_ptu_physics.py judges the driver's model by it."""
 import time
 
 import numpy as np

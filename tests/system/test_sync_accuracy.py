@@ -16,11 +16,14 @@ algorithm 2 with nothing else wrong."""
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))  # test_sync_common
 from test_sync_common import alg2_displacement, chain_available, run_chain_sweep, truth_errors
 from tiltmap import paths
 from tiltmap_lcm import laser_scan_t, ptu_command_t, ptu_motion_t, sim_scan_truth_t, sweep_status_t

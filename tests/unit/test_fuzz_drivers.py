@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).with_name("reliability")))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reliability"))
 import metrics  # noqa: E402
 
 from tiltmap.laser_driver import scip  # noqa: E402

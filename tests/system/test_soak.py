@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).with_name("reliability")))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reliability"))
 import metrics  # noqa: E402
 import pipeline_harness as H  # noqa: E402
 
 from tiltmap_lcm import sweep_status_t  # noqa: E402
 
-SCENE = Path(__file__).with_name("reliability") / "soak_scene.json"
+SCENE = Path(__file__).resolve().parents[1] / "reliability" / "soak_scene.json"
 CI_MINUTES = 3.0  # the issue: "a 3-minute version in make test"
 
 pytestmark = pytest.mark.skipif(bool(H.missing_stages()), reason=f"stages missing: {H.missing_stages()}")

@@ -3,11 +3,14 @@ against an independent beam model (test_sync_common.beam_points)."""
 from __future__ import annotations
 
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))  # test_sync_common
 from test_sync_common import (DEG, beam_points, cloud_origins, cloud_xyz, latest_counters,
                               make_motion, make_pose, make_scan, make_state, now_us, spawn_sync,
                               sync_binary, wait_ready)

@@ -15,11 +15,14 @@ from __future__ import annotations
 import json
 import math
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))  # test_sync_common
 from test_sync_common import REPO, cloud_xyz, spawn_sync, sync_binary, wait_ready
 from tiltmap import calibrate as cal
 from tiltmap import lcmlog, paths, rooms

@@ -9,10 +9,12 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))  # test_sync_common
 from test_sync_common import (DEG, REPO, counters, make_motion, make_scan, make_state, now_us, spawn_sync,
                               sync_binary, wait_ready)
 from tiltmap_lcm import (error_t, heartbeat_t, point_cloud_t, ptu_command_t, sweep_request_t,

@@ -8,11 +8,15 @@ algorithm 3) while one tilt per revolution (algorithm 2) does not.
 from __future__ import annotations
 
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # golden.py
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))  # test_sync_common
 import golden
 from test_sync_common import REPO, cloud_origins, cloud_xyz, spawn_sync, sync_binary, wait_ready
 from tiltmap import lcmlog, paths

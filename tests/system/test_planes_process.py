@@ -139,7 +139,7 @@ def test_hostile_snapshots_are_counted_and_it_keeps_serving(bus, office_blocks):
 
 def test_replay_twice_gives_identical_planes(bus, tmp_path):
     """The committed log (two MLS_SNAPSHOTs, tests/data/planes_replay.lcmlog) through the stage twice."""
-    assert REPLAY_LOG.exists(), "make it with: .venv/bin/python tests/test_planes_process.py"
+    assert REPLAY_LOG.exists(), "make it with: .venv/bin/python tests/system/test_planes_process.py"
     player = shutil.which("lcm-logplayer") or str(paths.REPO / ".venv" / "bin" / "lcm-logplayer")
     runs = []
     for attempt in range(2):
