@@ -7,7 +7,7 @@ names the key and where it was given.
 Known keys of a Python service: the keys of its defaults file (the TOML beside its code, which
 states every key it reads with its default, docs/design.md §2) plus the ones every service has
 (BUILTIN_KEYS).  `config_from_args(args, defaults)` refuses any other key, from `--config FILE` or
-from `--set`, before the service starts; tests/test_cli_conventions.py checks that the keys the
+from `--set`, before the service starts; tests/unit/test_cli_conventions.py checks that the keys the
 drivers read are exactly their defaults file's.
 """
 from __future__ import annotations

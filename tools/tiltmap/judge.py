@@ -611,7 +611,7 @@ def judge_run(out: str | Path, scene: Scene | str | Path | None = None, name: st
 
 # ======================================================================== figures and targets
 # Why a target is out of reach today; each is asserted at its target by a strict xfail of
-# tests/test_random_rooms.py, and at today's level by the passing test.
+# tests/system/test_random_rooms.py, and at today's level by the passing test.
 PLANES_SHORT = ("planes counts a face's support in map blocks (min_inliers): a vertical face gives one "
                 "block per map column it crosses, so a narrow or turned face (the cabinet, a shelf side, a "
                 "pit wall) has 10-40; and it refuses every plane passing within fan_distance of the tilt "
@@ -621,7 +621,7 @@ SLOPE_SHORT = ("planes accepts blocks within epsilon (30 mm) and max_angle (15 d
                "(now and then: it depends on the candidates drawn)")
 SYNC_SHORT = ("sync's tilt at each beam differs from the emulated PTU's (devsim's realistic world: "
               "the controller acts 10 +- 5 ms after a command, and moves by its own stepper physics, "
-              "tests/test_ptu_physics.py): the error lies across the scan plane, about 1 mrad "
+              "tests/unit/test_ptu_physics.py): the error lies across the scan plane, about 1 mrad "
               "during the sweep and 2-5 mrad while the tilt moves to the sweep's start")
 GRID_SHORT = ("projection2d grows the ground over what the sweep saw: a platform whose ramp lies behind it is "
               "not reached (seed 2: 0 of its 36 cells free, 34 called obstacle), a few cells of a shelf and a "

@@ -198,7 +198,7 @@ def _draw(shares: dict[int, float], u: np.ndarray) -> np.ndarray:
 # `datasheet`: the maker's sigma and no error codes beyond the geometry's (the ideal world's).
 # `urg04lx`: the realistic world's default: the datasheet's sigma, which the project's accuracy
 # targets are stated at, with the dropouts and end beams of a real URG-04LX: the BreezySLAM log
-# exp1 (tests/data/real/urg04lx_2d_breezyslam, 756 scans; tests/test_characterize.py derives these
+# exp1 (tests/data/real/urg04lx_2d_breezyslam, 756 scans; tests/system/test_characterize.py derives these
 # figures from it again).  Of the beams that measured at least once, 5.71 % of the readings that
 # were not code 0 carry a code (code 0, nothing measurable, is the scene's: it stays the
 # geometry's); 79 beams never measured, 56 at the low end and 23 at the high end.

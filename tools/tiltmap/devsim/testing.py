@@ -1,4 +1,4 @@
-"""Helpers for the device tests (tests/test_devsim_*, test_laser_*, test_ptu_*): emulators in
+"""Helpers for the device tests (tests/*/test_devsim_*, test_laser_*, test_ptu_*): emulators in
 this process on real pseudo-terminals, and devsim / the drivers as processes on a test bus."""
 from __future__ import annotations
 
