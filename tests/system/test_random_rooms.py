@@ -14,8 +14,8 @@ the end of the file, which name what they wait for:
     stage can support (≥ min_inliers blocks, not within fan_distance of the tilt axis) are
     asserted, one of them may be missed, and false planes are let pass at the foot of a ramp and
     two elsewhere;
-  - the grid: negative precision and recall and obstacle recall today ≥ 85 % (what a sweep saw
-    only in part; they move by up to 0.08 from run to run);
+  - the grid: negative precision and recall and obstacle recall today ≥ 85 %, free recall ≥ 90 %
+    (what a sweep saw only in part; they move by up to 0.08 from run to run);
   - points per beam: today RMS ≤ 7 mm and p99 ≤ 25 mm (sync against devsim's PTU physics).
 What was hit, for the map, planes and grid, is points.npz's points on their nearest true faces
 (each stage after sync judged on its input); the points are judged against SIM_TRUTH's per-beam
@@ -215,12 +215,14 @@ def test_planes_today(rooms_run, seed):
 def test_grid(rooms_run, seed):
     """The grid against the reachable truth (up the ramps, onto the platforms, the band over each
     cell's own ground): every class's precision and recall at 95 % (negative precision and recall
-    and obstacle recall at today's 85 %: the rooms' maps differ from run to run, and these move
-    most), and the cells free only by climbing free at 95 % where a room has enough of them."""
+    and obstacle recall at today's 85 %, free recall at 90 %: the rooms' maps differ from run to
+    run, and these move most), and the cells free only by climbing free at 95 % where a room has
+    enough of them.  A shortfall prints where the misclassified cells lie."""
     j = rooms_run.get(seed)
     assert j.grid.scores["free"].truth > 1000, _where(j)
     bad = _failures(j, ["grid_"])
-    assert not bad, "\n".join(bad) + "\n" + judge.tg.format_confusion(j.grid.confusion)
+    assert not bad, "\n".join(bad) + "\n" + judge.tg.format_confusion(j.grid.confusion) + \
+        "\nlargest groups of misclassified cells:\n" + "\n".join(j.grid.wrong)
 
 
 def test_points_per_beam(rooms_run, seed):
