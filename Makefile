@@ -15,7 +15,7 @@ APT_PACKAGES := cmake ninja-build g++ make pkg-config python3 python3-venv pytho
 
 LCM_TYPES := $(wildcard lcmtypes/*.lcm)
 
-.PHONY: setup apt venv lcmgen build sanitize nosimd lint viewer demo test test-fast golden bench spy soak reliability-report mutants clean
+.PHONY: setup apt venv lcmgen build sanitize nosimd lint format viewer demo test test-fast golden bench spy soak reliability-report mutants clean
 
 setup: apt venv lcmgen build viewer
 
@@ -85,9 +85,14 @@ viewer:
 	  tools/viewer/setup.sh; \
 	fi
 
-# --- lint: ruff over every Python file (configured in pyproject.toml); CI runs it before the tests ---
+# --- lint: ruff over every Python file (pyproject.toml) and clang-format over every C++ file
+# (.clang-format); CI runs it before the tests.  `make format` rewrites the C++ in that style. ---
+CXX_SOURCES = git -C $(ROOT) ls-files '*.cc' '*.h'
 lint: venv
 	$(VENV)/bin/ruff check $(ROOT)
+	cd $(ROOT) && $(CXX_SOURCES) | xargs $(VENV)/bin/clang-format --dry-run --Werror
+format: venv
+	cd $(ROOT) && $(CXX_SOURCES) | xargs $(VENV)/bin/clang-format -i
 
 # --- the two README commands ----------------------------------------------------------------------
 demo: setup

@@ -3,18 +3,18 @@
 // POINTS of a recorded sweep, in one program.  OctoMap runs in the fastest of its documented modes
 // that gives a correct tree; both sides run once per round, three rounds at each resolution.
 // Times are this thread's CPU time (other work shares the machine).  Prints `name: value unit`.
+#include <octomap/octomap.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <ctime>
 #include <iterator>
+#include <lcm/lcm-cpp.hpp>
 #include <map>
 #include <memory>
 #include <string>
-#include <vector>
-
-#include <lcm/lcm-cpp.hpp>
-#include <octomap/octomap.h>
 #include <tiltmap_lcm/point_cloud_t.hpp>
+#include <vector>
 
 #include "mls_grid.h"
 #include "tiltmap/cpu_time.h"

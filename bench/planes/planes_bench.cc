@@ -3,18 +3,18 @@
 // one JSON object (timings, candidates, the planes of each method) for bench/planes/run.
 //
 //   tiltmap-planes-bench --config services/planes/planes.toml --input office.snap --repeat 15
+#include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
+#include <CGAL/Shape_detection/Efficient_RANSAC.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <iostream>
 #include <sstream>
 #include <stdexcept>
 #include <string>
-#include <ctime>
-
-#include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
-#include <CGAL/Shape_detection/Efficient_RANSAC.h>
 
 #include "planes_io.h"
 #include "tiltmap/cpu_time.h"
@@ -27,9 +27,9 @@ namespace {
 using Kernel = CGAL::Exact_predicates_inexact_constructions_kernel;
 using PointWithNormal = std::pair<Kernel::Point_3, Kernel::Vector_3>;
 using PwnVector = std::vector<PointWithNormal>;
-using Traits = CGAL::Shape_detection::Efficient_RANSAC_traits<Kernel, PwnVector,
-                                                              CGAL::First_of_pair_property_map<PointWithNormal>,
-                                                              CGAL::Second_of_pair_property_map<PointWithNormal>>;
+using Traits =
+    CGAL::Shape_detection::Efficient_RANSAC_traits<Kernel, PwnVector, CGAL::First_of_pair_property_map<PointWithNormal>,
+                                                   CGAL::Second_of_pair_property_map<PointWithNormal>>;
 using EfficientRansac = CGAL::Shape_detection::Efficient_RANSAC<Traits>;
 using CgalPlane = CGAL::Shape_detection::Plane<Traits>;
 
@@ -91,8 +91,9 @@ Run run_ours(const std::vector<tp::Block>& blocks, const tp::PlaneOptions& opt, 
   run.fans = r.fans_refused;
   std::ostringstream o;
   for (size_t k = 0; k < r.planes.size(); ++k)
-    o << (k ? ", " : "") << plane_json(r.planes[k].id, r.planes[k].point, r.planes[k].normal, r.planes[k].inliers,
-                                       tp::label_name(r.planes[k].label));
+    o << (k ? ", " : "")
+      << plane_json(r.planes[k].id, r.planes[k].point, r.planes[k].normal, r.planes[k].inliers,
+                    tp::label_name(r.planes[k].label));
   run.planes = "[" + o.str() + "]";
   return run;
 }
@@ -105,7 +106,8 @@ Run run_cgal(const std::vector<tp::Block>& blocks, const std::vector<Eigen::Vect
   for (size_t k = 0; k < blocks.size(); ++k) {
     if (normals[k].squaredNorm() < 0.5 || !std::isfinite(blocks[k].z)) continue;
     Eigen::Vector3d c = blocks[k].centre();
-    points.emplace_back(Kernel::Point_3(c.x(), c.y(), c.z()), Kernel::Vector_3(normals[k].x(), normals[k].y(), normals[k].z()));
+    points.emplace_back(Kernel::Point_3(c.x(), c.y(), c.z()),
+                        Kernel::Vector_3(normals[k].x(), normals[k].y(), normals[k].z()));
     index.push_back(int(k));
   }
   EfficientRansac::Parameters params;
@@ -224,10 +226,12 @@ int main(int argc, char** argv) {
     std::printf("{\"nblocks\": %d, \"normals_ms\": %.4f, \"normals_cpu_ms\": %.4f,\n", input.body.nblocks,
                 median(normal_times), median(normal_cpu));
     for (auto [name, r] : {std::pair<const char*, Run*>{"similar", &similar}, {"original", &original}, {"cgal", &cgal}})
-      std::printf(" \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"cpu_ms\": %.4f, \"normals_ms\": %.4f, \"ransac_ms\": %.4f, \"candidates\": %lld, "
-                  "\"draws\": %lld, \"fans_refused\": %lld, \"planes\": %s},\n",
-                  name, r->ms_median, r->ms_min, r->cpu_ms, r->normals_ms, r->ransac_ms, static_cast<long long>(r->candidates),
-                  static_cast<long long>(r->draws), static_cast<long long>(r->fans), r->planes.c_str());
+      std::printf(
+          " \"%s\": {\"ms\": %.4f, \"ms_min\": %.4f, \"cpu_ms\": %.4f, \"normals_ms\": %.4f, \"ransac_ms\": %.4f, "
+          "\"candidates\": %lld, "
+          "\"draws\": %lld, \"fans_refused\": %lld, \"planes\": %s},\n",
+          name, r->ms_median, r->ms_min, r->cpu_ms, r->normals_ms, r->ransac_ms, static_cast<long long>(r->candidates),
+          static_cast<long long>(r->draws), static_cast<long long>(r->fans), r->planes.c_str());
     std::printf(" \"round_ratio\": %.4f, \"round_ratio_with_normals\": %.4f,\n", round_ratio, round_ratio_with_normals);
     std::printf(" \"repeat\": %d}\n", repeat);
     return 0;

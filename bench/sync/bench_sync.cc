@@ -3,17 +3,16 @@
 // (three 4×4 products and six library trig calls per beam) in the same run.
 //   tiltmap-sync-bench LOG [seconds per variant]
 #include <chrono>
-#include <ctime>
 #include <cstdio>
 #include <cstdlib>
-#include <string>
-#include <vector>
-
+#include <ctime>
 #include <lcm/lcm-cpp.hpp>
+#include <string>
 #include <tiltmap_lcm/laser_scan_t.hpp>
 #include <tiltmap_lcm/pose2d_t.hpp>
 #include <tiltmap_lcm/ptu_motion_t.hpp>
 #include <tiltmap_lcm/ptu_state_t.hpp>
+#include <vector>
 
 #include "scan_converter.h"
 #include "tiltmap/cpu_time.h"
@@ -51,8 +50,7 @@ int main(int argc, char** argv) {
       if (tilt.empty()) tilt.set_rest_position(m.tilt_rad);
     } else if (ch == "ROBOT_POSE") {
       tiltmap_lcm::pose2d_t m;
-      if (m.decode(ev->data, 0, ev->datalen) >= 0)
-        poses.add(Pose2D{m.utime, m.x, m.y, m.theta, m.vx, m.vy, m.omega});
+      if (m.decode(ev->data, 0, ev->datalen) >= 0) poses.add(Pose2D{m.utime, m.x, m.y, m.theta, m.vx, m.vy, m.omega});
     }
   }
   if (scans.empty()) {
@@ -68,8 +66,8 @@ int main(int argc, char** argv) {
   ScanConverter conv(MountGeometry{}, ConverterOptions{});
   PointBuffer out;
   double checksum = 0;
-  auto run_on = [&](const std::vector<tiltmap_lcm::laser_scan_t>& scans, bool naive,
-                    double* us_per_scan, double* beams_per_s) {
+  auto run_on = [&](const std::vector<tiltmap_lcm::laser_scan_t>& scans, bool naive, double* us_per_scan,
+                    double* beams_per_s) {
     // CPU time of this thread: on a loaded machine the wall clock would count other processes.
     auto cpu_s = tiltmap::thread_cpu_seconds;
     size_t nscans = 0, nbeams = 0;
@@ -96,7 +94,10 @@ int main(int argc, char** argv) {
   double fast_us, fast_bps, naive_us, naive_bps, rec_us, rec_bps;
   run(false, &fast_us, &fast_bps);  // warm-up
   run(false, &fast_us, &fast_bps);
-  if (std::getenv("SYNC_BENCH_FAST_ONLY")) { naive_us = naive_bps = 0; } else run(true, &naive_us, &naive_bps);
+  if (std::getenv("SYNC_BENCH_FAST_ONLY")) {
+    naive_us = naive_bps = 0;
+  } else
+    run(true, &naive_us, &naive_bps);
   run_on(recorded, false, &rec_us, &rec_bps);
   std::printf("sync.us_per_scan: %.2f us\n", fast_us);
   std::printf("sync.beams_per_s: %.0f beams/s\n", fast_bps);
@@ -104,7 +105,7 @@ int main(int argc, char** argv) {
   std::printf("sync.naive_beams_per_s: %.0f beams/s\n", naive_bps);
   std::printf("sync.speedup_vs_naive: %.1f x\n", naive_us / fast_us);
   std::printf("sync.us_per_recorded_scan: %.2f us\n", rec_us);  // as recorded, no-returns dropped
-  std::fprintf(stderr, "(%zu scans of %d readings from %s; checksum %.3f)\n", scans.size(),
-               scans[0].nranges, argv[1], checksum);
+  std::fprintf(stderr, "(%zu scans of %d readings from %s; checksum %.3f)\n", scans.size(), scans[0].nranges, argv[1],
+               checksum);
   return 0;
 }

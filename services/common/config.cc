@@ -1,5 +1,7 @@
 #include "tiltmap/config.h"
 
+#include <toml++/toml.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
@@ -8,7 +10,6 @@
 #include <limits>
 #include <mutex>
 #include <sstream>
-#include <toml++/toml.h>
 
 namespace tiltmap {
 
@@ -182,9 +183,7 @@ bool Config::has(const std::string& key) const {
 }
 
 namespace {
-toml::table reparse(const std::string& key, const std::string& text) {
-  return toml::parse("v = " + text, key);
-}
+toml::table reparse(const std::string& key, const std::string& text) { return toml::parse("v = " + text, key); }
 }  // namespace
 
 double Config::get_double(const std::string& key, double fallback) const {
@@ -222,8 +221,7 @@ std::string Config::get_string(const std::string& key, const std::string& fallba
   if (it == values_.end()) return fallback;
   auto t = reparse(key, it->second.text);
   if (auto v = t["v"].as_string()) return v->get();
-  throw ConfigError("config: '" + key + "' must be a string, got " + it->second.text + " " +
-                    where(it->second.origin));
+  throw ConfigError("config: '" + key + "' must be a string, got " + it->second.text + " " + where(it->second.origin));
 }
 
 std::vector<double> Config::get_doubles(const std::string& key, const std::vector<double>& fallback) const {
@@ -233,8 +231,8 @@ std::vector<double> Config::get_doubles(const std::string& key, const std::vecto
   auto it = values_.find(key);
   if (it == values_.end()) return fallback;
   auto t = reparse(key, it->second.text);
-  const std::string bad = "config: '" + key + "' must be an array of numbers, got " + it->second.text + " " +
-                          where(it->second.origin);
+  const std::string bad =
+      "config: '" + key + "' must be an array of numbers, got " + it->second.text + " " + where(it->second.origin);
   auto* arr = t["v"].as_array();
   if (!arr) throw ConfigError(bad);
   std::vector<double> out;

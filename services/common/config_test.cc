@@ -69,7 +69,8 @@ TEST(Config, HasDeclaresAndUsageListsDefaultsAndValuesInForce) {
   EXPECT_TRUE(c.unknown_keys().empty());
   c.set("typo", "1");
   EXPECT_NE(c.usage().find("unknown keys (without --help, an error):\n  typo on the command line (--set typo=1)"),
-            std::string::npos) << c.usage();
+            std::string::npos)
+      << c.usage();
 }
 
 namespace {

@@ -1,8 +1,8 @@
 #include "tiltmap/heartbeat.h"
 
-#include <chrono>
 #include <unistd.h>
 
+#include <chrono>
 #include <tiltmap_lcm/heartbeat_t.hpp>
 
 namespace tiltmap {

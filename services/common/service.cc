@@ -1,8 +1,8 @@
 #include "tiltmap/service.h"
 
 #include <atomic>
-#include <climits>
 #include <cerrno>
+#include <climits>
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>

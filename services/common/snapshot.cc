@@ -7,8 +7,7 @@
 
 namespace tiltmap {
 
-void encode_snapshot(const tiltmap_lcm::mls_block_list_t& body, tiltmap_lcm::mls_snapshot_t& out,
-                     bool compress) {
+void encode_snapshot(const tiltmap_lcm::mls_block_list_t& body, tiltmap_lcm::mls_snapshot_t& out, bool compress) {
   int size = body.getEncodedSize();
   std::vector<uint8_t> raw(static_cast<size_t>(size));
   if (body.encode(raw.data(), 0, size) != size) throw SnapshotError("snapshot: encoding failed");

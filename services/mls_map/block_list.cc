@@ -19,8 +19,7 @@ tiltmap_lcm::mls_block_list_t empty_list(const MlsGrid& grid) {
   return out;
 }
 
-void push_block(tiltmap_lcm::mls_block_list_t& out, const MlsGrid& grid, int64_t i, int64_t j,
-                const Block& b) {
+void push_block(tiltmap_lcm::mls_block_list_t& out, const MlsGrid& grid, int64_t i, int64_t j, const Block& b) {
   out.cell_i.push_back(static_cast<int32_t>(i));
   out.cell_j.push_back(static_cast<int32_t>(j));
   out.x.push_back(b.x);
@@ -60,12 +59,10 @@ void push_observed(tiltmap_lcm::mls_block_list_t& out, const Cell* c) {
 
 bool full_region(const MlsGrid& grid, CellRegion& r) { return grid.touched_range(r.i0, r.j0, r.i1, r.j1); }
 
-bool world_region(const MlsGrid& grid, double min_x, double min_y, double max_x, double max_y,
-                  CellRegion& r) {
+bool world_region(const MlsGrid& grid, double min_x, double min_y, double max_x, double max_y, CellRegion& r) {
   CellRegion all;
   if (!full_region(grid, all)) return false;
-  if (!(std::isfinite(min_x) && std::isfinite(min_y) && std::isfinite(max_x) && std::isfinite(max_y)))
-    return false;
+  if (!(std::isfinite(min_x) && std::isfinite(min_y) && std::isfinite(max_x) && std::isfinite(max_y))) return false;
   if (max_x < min_x || max_y < min_y) return false;
   // Clamp in double before converting, so a huge request cannot overflow the cell index.
   const double lim = 1e9;
@@ -76,12 +73,13 @@ bool world_region(const MlsGrid& grid, double min_x, double min_y, double max_x,
   return r.i0 <= r.i1 && r.j0 <= r.j1;
 }
 
-tiltmap_lcm::mls_block_list_t to_block_list(const MlsGrid& grid, const CellRegion* region,
-                                            bool with_observed) {
+tiltmap_lcm::mls_block_list_t to_block_list(const MlsGrid& grid, const CellRegion* region, bool with_observed) {
   auto out = empty_list(grid);
   CellRegion r;
-  if (region) r = *region;
-  else if (!full_region(grid, r)) return out;
+  if (region)
+    r = *region;
+  else if (!full_region(grid, r))
+    return out;
   set_region(out, r);
   const size_t ncells = static_cast<size_t>(out.ni) * static_cast<size_t>(out.nj);
   out.cell_i.reserve(grid.block_count());
@@ -121,17 +119,23 @@ tiltmap_lcm::mls_block_list_t horizontal_section(const MlsGrid& grid, double z, 
   return out;
 }
 
-tiltmap_lcm::mls_block_list_t vertical_section(const MlsGrid& grid, double x0, double y0, double x1,
-                                               double y1) {
+tiltmap_lcm::mls_block_list_t vertical_section(const MlsGrid& grid, double x0, double y0, double x1, double y1) {
   auto out = empty_list(grid);
   CellRegion all;
   if (!full_region(grid, all)) return out;
   const auto& o = grid.options();
   const double inv = 1.0 / o.cell_size_m;
   // Clip the segment to the touched range so a hostile segment cannot walk a billion cells.
-  auto clampx = [&](double x) { return std::clamp(x, o.origin_x_m + all.i0 * o.cell_size_m, o.origin_x_m + (all.i1 + 1) * o.cell_size_m - 1e-6); };
-  auto clampy = [&](double y) { return std::clamp(y, o.origin_y_m + all.j0 * o.cell_size_m, o.origin_y_m + (all.j1 + 1) * o.cell_size_m - 1e-6); };
-  x0 = clampx(x0); x1 = clampx(x1); y0 = clampy(y0); y1 = clampy(y1);
+  auto clampx = [&](double x) {
+    return std::clamp(x, o.origin_x_m + all.i0 * o.cell_size_m, o.origin_x_m + (all.i1 + 1) * o.cell_size_m - 1e-6);
+  };
+  auto clampy = [&](double y) {
+    return std::clamp(y, o.origin_y_m + all.j0 * o.cell_size_m, o.origin_y_m + (all.j1 + 1) * o.cell_size_m - 1e-6);
+  };
+  x0 = clampx(x0);
+  x1 = clampx(x1);
+  y0 = clampy(y0);
+  y1 = clampy(y1);
   CellRegion r{std::min(grid.cell_i(x0), grid.cell_i(x1)), std::min(grid.cell_j(y0), grid.cell_j(y1)),
                std::max(grid.cell_i(x0), grid.cell_i(x1)), std::max(grid.cell_j(y0), grid.cell_j(y1))};
   set_region(out, r);
@@ -160,9 +164,8 @@ void load_block_list(const tiltmap_lcm::mls_block_list_t& l, MlsGrid& grid) {
   const auto& o = grid.options();
   const size_t n = static_cast<size_t>(std::max(0, l.nblocks));
   if (l.nblocks < 0 || l.ncells < 0 || l.ni < 0 || l.nj < 0) throw BlockListError("negative count");
-  if (l.cell_i.size() != n || l.cell_j.size() != n || l.x.size() != n || l.y.size() != n ||
-      l.z.size() != n || l.variance.size() != n || l.height.size() != n || l.hits.size() != n ||
-      l.kind.size() != n || l.flags.size() != n)
+  if (l.cell_i.size() != n || l.cell_j.size() != n || l.x.size() != n || l.y.size() != n || l.z.size() != n ||
+      l.variance.size() != n || l.height.size() != n || l.hits.size() != n || l.kind.size() != n || l.flags.size() != n)
     throw BlockListError("block arrays disagree with nblocks");
   if (std::fabs(l.cell_size_m - o.cell_size_m) > 1e-9)
     throw BlockListError("cell size " + std::to_string(l.cell_size_m) + " m differs from the server's " +
@@ -181,14 +184,13 @@ void load_block_list(const tiltmap_lcm::mls_block_list_t& l, MlsGrid& grid) {
   for (size_t k = 0; k < n; ++k) {
     if (!grid.in_bounds(l.cell_i[k], l.cell_j[k]))
       throw BlockListError("block " + std::to_string(k) + " outside the grid's bounds");
-    if (!(std::isfinite(l.x[k]) && std::isfinite(l.y[k]) && std::isfinite(l.z[k]) &&
-          std::fabs(l.z[k]) <= zmax && std::isfinite(l.height[k]) && l.height[k] >= 0 &&
-          l.height[k] <= 2 * zmax && std::isfinite(l.variance[k]) && l.variance[k] > 0 && l.hits[k] >= 0))
+    if (!(std::isfinite(l.x[k]) && std::isfinite(l.y[k]) && std::isfinite(l.z[k]) && std::fabs(l.z[k]) <= zmax &&
+          std::isfinite(l.height[k]) && l.height[k] >= 0 && l.height[k] <= 2 * zmax && std::isfinite(l.variance[k]) &&
+          l.variance[k] > 0 && l.hits[k] >= 0))
       throw BlockListError("block " + std::to_string(k) + " has a non-finite or impossible value");
     if (l.kind[k] != kHorizontal && l.kind[k] != kVertical)
       throw BlockListError("block " + std::to_string(k) + " has an unknown kind");
-    if (k > 0 && (l.cell_j[k] < l.cell_j[k - 1] ||
-                  (l.cell_j[k] == l.cell_j[k - 1] && l.cell_i[k] < l.cell_i[k - 1])))
+    if (k > 0 && (l.cell_j[k] < l.cell_j[k - 1] || (l.cell_j[k] == l.cell_j[k - 1] && l.cell_i[k] < l.cell_i[k - 1])))
       throw BlockListError("blocks are not in cell order");
   }
   for (int32_t k = 0; k < l.ncells; ++k) {

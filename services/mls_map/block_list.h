@@ -3,7 +3,6 @@
 #pragma once
 #include <cstdint>
 #include <stdexcept>
-
 #include <tiltmap_lcm/mls_block_list_t.hpp>
 
 #include "mls_grid.h"
@@ -22,18 +21,15 @@ struct CellRegion {
 // The touched part of the map (false when empty).
 bool full_region(const MlsGrid& grid, CellRegion& region);
 // The cells meeting the world rectangle, clipped to the touched part (false when empty).
-bool world_region(const MlsGrid& grid, double min_x, double min_y, double max_x, double max_y,
-                  CellRegion& region);
+bool world_region(const MlsGrid& grid, double min_x, double min_y, double max_x, double max_y, CellRegion& region);
 
 // Every block of the region, cells row-major (j then i), blocks lowest first, with the observed
 // bands of every cell of the region when `with_observed`.
-tiltmap_lcm::mls_block_list_t to_block_list(const MlsGrid& grid, const CellRegion* region,
-                                            bool with_observed = true);
+tiltmap_lcm::mls_block_list_t to_block_list(const MlsGrid& grid, const CellRegion* region, bool with_observed = true);
 // Blocks whose span meets the plane z (± tolerance), over the whole map.
 tiltmap_lcm::mls_block_list_t horizontal_section(const MlsGrid& grid, double z, double tolerance);
 // Blocks of every cell the segment crosses (in the order crossed), observed bands not sent.
-tiltmap_lcm::mls_block_list_t vertical_section(const MlsGrid& grid, double x0, double y0, double x1,
-                                               double y1);
+tiltmap_lcm::mls_block_list_t vertical_section(const MlsGrid& grid, double x0, double y0, double x1, double y1);
 // The observed bands of the region only (NaN where unexplored).
 tiltmap_lcm::mls_block_list_t observed_bands(const MlsGrid& grid, const CellRegion& region);
 

@@ -1,8 +1,8 @@
 #include "block_list.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "test_room.h"
 
@@ -54,17 +54,22 @@ TEST(BlockList, RoomSnapshotHasTheRoomsLevels) {
   ASSERT_EQ(l.ncells, l.ni * l.nj);
   int floor = 0, table = 0, wall = 0, other = 0;
   for (int k = 0; k < l.nblocks; ++k) {
-    if (l.kind[k] == kHorizontal && std::fabs(l.z[k]) < 0.005) ++floor;
-    else if (l.kind[k] == kHorizontal && std::fabs(l.z[k] - 0.75) < 0.005) ++table;
-    else if (std::fabs(l.x[k] - 3.0) < 0.05) ++wall;
-    else ++other;
+    if (l.kind[k] == kHorizontal && std::fabs(l.z[k]) < 0.005)
+      ++floor;
+    else if (l.kind[k] == kHorizontal && std::fabs(l.z[k] - 0.75) < 0.005)
+      ++table;
+    else if (std::fabs(l.x[k] - 3.0) < 0.05)
+      ++wall;
+    else
+      ++other;
   }
   EXPECT_GT(floor, 300);
   EXPECT_GT(table, 50);
   EXPECT_GT(wall, 10);
   EXPECT_LE(other, l.nblocks / 100) << "blocks on no true surface";
   for (int k = 0; k < l.nblocks && getenv("MLS_DUMP"); ++k)
-    printf("%d %d x=%.3f y=%.3f z=%.3f h=%.3f kind=%d hits=%d\n", l.cell_i[k], l.cell_j[k], l.x[k], l.y[k], l.z[k], l.height[k], l.kind[k], l.hits[k]);
+    printf("%d %d x=%.3f y=%.3f z=%.3f h=%.3f kind=%d hits=%d\n", l.cell_i[k], l.cell_j[k], l.x[k], l.y[k], l.z[k],
+           l.height[k], l.kind[k], l.hits[k]);
   // Blocks of a cell are consecutive and lowest first.
   for (int k = 1; k < l.nblocks; ++k)
     if (l.cell_i[k] == l.cell_i[k - 1] && l.cell_j[k] == l.cell_j[k - 1]) {
@@ -161,17 +166,35 @@ TEST(BlockList, LoadRefusesLies) {
   auto expect_refused = [&](tiltmap_lcm::mls_block_list_t l) {
     EXPECT_THROW(load_block_list(l, target), BlockListError);
   };
-  auto l = good; l.nblocks += 1; expect_refused(l);
-  l = good; l.z[3] = NAN; expect_refused(l);
-  l = good; l.variance[0] = 0; expect_refused(l);
-  l = good; l.height[0] = -1; expect_refused(l);
-  l = good; l.cell_size_m = 0.025; expect_refused(l);
-  l = good; l.cell_i[0] = 1 << 30; expect_refused(l);
-  l = good; l.kind[0] = 7; expect_refused(l);
-  l = good; l.ncells = 3; expect_refused(l);
-  l = good; std::swap(l.cell_i[0], l.cell_i[l.nblocks - 1]); std::swap(l.cell_j[0], l.cell_j[l.nblocks - 1]); expect_refused(l);
+  auto l = good;
+  l.nblocks += 1;
+  expect_refused(l);
+  l = good;
+  l.z[3] = NAN;
+  expect_refused(l);
+  l = good;
+  l.variance[0] = 0;
+  expect_refused(l);
+  l = good;
+  l.height[0] = -1;
+  expect_refused(l);
+  l = good;
+  l.cell_size_m = 0.025;
+  expect_refused(l);
+  l = good;
+  l.cell_i[0] = 1 << 30;
+  expect_refused(l);
+  l = good;
+  l.kind[0] = 7;
+  expect_refused(l);
+  l = good;
+  l.ncells = 3;
+  expect_refused(l);
+  l = good;
+  std::swap(l.cell_i[0], l.cell_i[l.nblocks - 1]);
+  std::swap(l.cell_j[0], l.cell_j[l.nblocks - 1]);
+  expect_refused(l);
   EXPECT_EQ(target.block_count(), 0u);
   load_block_list(good, target);
   EXPECT_EQ(target.block_count(), g.block_count());
 }
-

@@ -1,15 +1,15 @@
 #include "checkpoint.h"
 
+#include <fcntl.h>
+#include <unistd.h>
+#include <zlib.h>
+
 #include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
-
-#include <fcntl.h>
-#include <unistd.h>
-#include <zlib.h>
 
 #include "tiltmap/snapshot.h"
 #include "tiltmap/zlib_codec.h"
@@ -30,7 +30,6 @@ T get(const uint8_t* p) {
   for (size_t k = 0; k < sizeof(T); ++k) v |= static_cast<uint64_t>(p[k]) << (8 * k);
   return static_cast<T>(v);
 }
-
 
 }  // namespace
 
@@ -57,7 +56,8 @@ std::vector<uint8_t> encode_checkpoint(const tiltmap_lcm::mls_block_list_t& body
 }
 
 tiltmap_lcm::mls_block_list_t decode_checkpoint(const uint8_t* data, size_t n, CheckpointMeta& meta) {
-  if (n < kCheckpointHeaderBytes) throw CheckpointError("truncated: " + std::to_string(n) + " bytes, shorter than the header");
+  if (n < kCheckpointHeaderBytes)
+    throw CheckpointError("truncated: " + std::to_string(n) + " bytes, shorter than the header");
   if (std::memcmp(data, kMagic, 8) != 0) throw CheckpointError("not a tiltmap MLS checkpoint (bad magic)");
   const uint32_t version = get<uint32_t>(data + 8);
   if (version != kCheckpointVersion) throw CheckpointError("unsupported version " + std::to_string(version));

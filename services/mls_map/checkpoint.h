@@ -13,13 +13,13 @@
 //  40  int64    sweep id of the last sweep in the map (-1 none)
 //  48  payload  zlib(mls_block_list_t encoded)
 #pragma once
-#include "tiltmap/atomic_file.h"
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <tiltmap_lcm/mls_block_list_t.hpp>
 #include <vector>
 
-#include <tiltmap_lcm/mls_block_list_t.hpp>
+#include "tiltmap/atomic_file.h"
 
 namespace tiltmap::mls {
 

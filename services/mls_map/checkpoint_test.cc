@@ -1,9 +1,9 @@
 #include "checkpoint.h"
 
+#include <gtest/gtest.h>
+
 #include <filesystem>
 #include <fstream>
-
-#include <gtest/gtest.h>
 
 #include "block_list.h"
 #include "test_room.h"

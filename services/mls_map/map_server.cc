@@ -2,7 +2,6 @@
 
 #include <cstdlib>
 #include <filesystem>
-
 #include <tiltmap_lcm/error_t.hpp>
 #include <tiltmap_lcm/mls_section_t.hpp>
 
@@ -60,8 +59,7 @@ namespace {
 void set_counter(Heartbeat& hb, const std::string& name, int64_t value) { hb.count(name, value - hb.counter(name)); }
 }  // namespace
 
-MapServer::MapServer(Service& svc, const Config& c)
-    : svc_(svc), options_(options_from_config(c)), grid_(options_) {
+MapServer::MapServer(Service& svc, const Config& c) : svc_(svc), options_(options_from_config(c)), grid_(options_) {
   std::string dir = c.get_string("checkpoint_dir", "");
   if (dir.empty()) dir = default_checkpoint_dir();
   checkpoints_ = std::make_unique<CheckpointDir>(dir, static_cast<int>(c.get_int("checkpoint_keep", 2)));
@@ -81,13 +79,30 @@ MapServer::MapServer(Service& svc, const Config& c)
   svc_.subscribe_checked(ch_load_, &MapServer::on_load, this);
   log_info("grid " + std::to_string(options_.length_of_grid) + " x " + std::to_string(options_.width_of_grid) +
            " cells of " + std::to_string(options_.cell_size_m * 1000) + " mm from (" +
-           std::to_string(options_.origin_x_m) + ", " + std::to_string(options_.origin_y_m) +
-           "); checkpoints in " + checkpoints_->dir());
-  for (const char* name : {"points_in", "points_inserted", "points_rejected_nonfinite", "points_rejected_variance",
-                           "points_rejected_bounds", "points_rejected_range", "points_rejected_origin", "points_rejected_memory",
-                           "rejected_decode", "rejected_counts", "scans_in", "scans_seq_gaps", "scans_dropped_overload",
-                           "points_dropped_overload", "snapshots_published", "requests_refused", "checkpoints_written",
-                           "checkpoints_refused", "loads", "blocks", "memory_bytes", "queue_scans"})
+           std::to_string(options_.origin_x_m) + ", " + std::to_string(options_.origin_y_m) + "); checkpoints in " +
+           checkpoints_->dir());
+  for (const char* name : {"points_in",
+                           "points_inserted",
+                           "points_rejected_nonfinite",
+                           "points_rejected_variance",
+                           "points_rejected_bounds",
+                           "points_rejected_range",
+                           "points_rejected_origin",
+                           "points_rejected_memory",
+                           "rejected_decode",
+                           "rejected_counts",
+                           "scans_in",
+                           "scans_seq_gaps",
+                           "scans_dropped_overload",
+                           "points_dropped_overload",
+                           "snapshots_published",
+                           "requests_refused",
+                           "checkpoints_written",
+                           "checkpoints_refused",
+                           "loads",
+                           "blocks",
+                           "memory_bytes",
+                           "queue_scans"})
     svc_.heartbeat().count(name, 0);
 }
 
@@ -160,7 +175,8 @@ void MapServer::insert_cloud(const tiltmap_lcm::point_cloud_t& cloud) {
     }
     Reject r = grid_.insert(cloud.origins[static_cast<size_t>(oi)].data(), cloud.xyz[static_cast<size_t>(k)].data(),
                             cloud.variance[static_cast<size_t>(k)]);
-    if (r != Reject::kNone) log_once(std::string("reject_") + reject_name(r), std::string("POINTS: point rejected (") + reject_name(r) + ")");
+    if (r != Reject::kNone)
+      log_once(std::string("reject_") + reject_name(r), std::string("POINTS: point rejected (") + reject_name(r) + ")");
   }
   if (cloud.sweep_id >= 0) last_sweep_id_ = cloud.sweep_id;
   last_data_utime_ = cloud.utime;
@@ -226,7 +242,8 @@ void MapServer::answer_section(const tiltmap_lcm::mls_request_t& req) {
     body = vertical_section(grid_, req.x0, req.y0, req.x1, req.y1);
   } else {
     CellRegion r;
-    bool ok = req.has_region ? world_region(grid_, req.min_x, req.min_y, req.max_x, req.max_y, r) : full_region(grid_, r);
+    bool ok =
+        req.has_region ? world_region(grid_, req.min_x, req.min_y, req.max_x, req.max_y, r) : full_region(grid_, r);
     if (!ok) return refuse(req.request_id, ch_request_, 4, "the region holds no observed cell");
     body = observed_bands(grid_, r);
   }
@@ -239,7 +256,8 @@ void MapServer::answer_section(const tiltmap_lcm::mls_request_t& req) {
   svc_.lcm().publish(ch_section_, &out);
 }
 
-void MapServer::on_request(const lcm::ReceiveBuffer*, const std::string& channel, const tiltmap_lcm::mls_request_t* msg) {
+void MapServer::on_request(const lcm::ReceiveBuffer*, const std::string& channel,
+                           const tiltmap_lcm::mls_request_t* msg) {
   using R = tiltmap_lcm::mls_request_t;
   const R& req = *msg;
   drain_queue();  // a request sees every point received before it
@@ -348,7 +366,8 @@ void MapServer::tick(int64_t now) {
     last_snapshot_wall_ = now;
   }
   if (last_checkpoint_wall_ == 0) last_checkpoint_wall_ = now;
-  if (checkpoint_period_s_ > 0 && changed_since_checkpoint_ && now - last_checkpoint_wall_ >= checkpoint_period_s_ * 1e6) {
+  if (checkpoint_period_s_ > 0 && changed_since_checkpoint_ &&
+      now - last_checkpoint_wall_ >= checkpoint_period_s_ * 1e6) {
     write_checkpoint();
     last_checkpoint_wall_ = now;
   }

@@ -4,10 +4,9 @@
 #pragma once
 #include <cstdint>
 #include <deque>
+#include <lcm/lcm-cpp.hpp>
 #include <memory>
 #include <string>
-
-#include <lcm/lcm-cpp.hpp>
 #include <tiltmap_lcm/mls_request_t.hpp>
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 #include <tiltmap_lcm/point_cloud_t.hpp>
@@ -52,7 +51,7 @@ class MapServer {
   bool changed_since_snapshot_ = false, changed_since_checkpoint_ = false;
   int64_t last_snapshot_wall_ = 0, last_checkpoint_wall_ = 0;
   int64_t snapshot_seq_ = 0, last_sweep_id_ = -1, points_inserted_ = 0, last_data_utime_ = 0;
-  SeqGaps seq_gaps_;  // per POINTS source: scans that never came
+  SeqGaps seq_gaps_;                 // per POINTS source: scans that never came
   std::deque<int64_t> sweeps_done_;  // sweep DONE statuses waiting for their points to be in
 
   void on_points(const lcm::ReceiveBuffer* rbuf, const std::string& channel, tiltmap_lcm::point_cloud_t* msg);

@@ -21,12 +21,18 @@ constexpr double kCellLimit = 1e15;  // cell coordinates beyond this are refused
 
 const char* reject_name(Reject r) {
   switch (r) {
-    case Reject::kNone: return "none";
-    case Reject::kNonFinite: return "nonfinite";
-    case Reject::kVariance: return "variance";
-    case Reject::kBounds: return "bounds";
-    case Reject::kRange: return "range";
-    case Reject::kMemory: return "memory";
+    case Reject::kNone:
+      return "none";
+    case Reject::kNonFinite:
+      return "nonfinite";
+    case Reject::kVariance:
+      return "variance";
+    case Reject::kBounds:
+      return "bounds";
+    case Reject::kRange:
+      return "range";
+    case Reject::kMemory:
+      return "memory";
   }
   return "?";
 }
@@ -265,8 +271,8 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   // more tiles than are left is refused (a bound on the tiles it can cross, cheap to compute).
   {
     const int64_t tiles = static_cast<int64_t>(cells_.size() / kTileCells);
-    const int64_t span = std::llabs((ie >> kTileBits) - (io >> kTileBits)) +
-                         std::llabs((je >> kTileBits) - (jo >> kTileBits)) + 1;
+    const int64_t span =
+        std::llabs((ie >> kTileBits) - (io >> kTileBits)) + std::llabs((je >> kTileBits) - (jo >> kTileBits)) + 1;
     if (tiles + span > opt_.max_tiles && !(tile_of(ie >> kTileBits, je >> kTileBits) != kNone && span == 1)) {
       bool all_allocated = true;  // near the cap: allowed only if it stays in allocated tiles
       traverse_cells(fox, foy, fpx, fpy, [&](int64_t a, int64_t b, double, double) {
@@ -292,10 +298,12 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const double inf = std::numeric_limits<double>::infinity();
   const int step_i = ddx > 0 ? 1 : -1, step_j = ddy > 0 ? 1 : -1;
   const double delta_i = ddx != 0 ? 1.0 / std::fabs(ddx) : inf, delta_j = ddy != 0 ? 1.0 / std::fabs(ddy) : inf;
-  const double next_i = ddx > 0 ? (static_cast<double>(io) + 1 - fox) * delta_i
-                      : ddx < 0 ? (fox - static_cast<double>(io)) * delta_i : inf;
-  const double next_j = ddy > 0 ? (static_cast<double>(jo) + 1 - foy) * delta_j
-                      : ddy < 0 ? (foy - static_cast<double>(jo)) * delta_j : inf;
+  const double next_i = ddx > 0   ? (static_cast<double>(io) + 1 - fox) * delta_i
+                        : ddx < 0 ? (fox - static_cast<double>(io)) * delta_i
+                                  : inf;
+  const double next_j = ddy > 0   ? (static_cast<double>(jo) + 1 - foy) * delta_j
+                        : ddy < 0 ? (foy - static_cast<double>(jo)) * delta_j
+                                  : inf;
   const int64_t n = std::llabs(ie - io) + std::llabs(je - jo);
   constexpr double kT = 4294967296.0;  // 2^32
   constexpr int64_t kFar = INT64_C(1) << 60;
@@ -304,10 +312,10 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   const RayWalk w{n,
                   t_fx(delta_i),
                   t_fx(delta_j),
-                  floor_to_int(oz * 1000.0 * 1024.0 + 0.5) * (INT64_C(1) << 32),     // z0_q
-                  static_cast<int64_t>(std::nearbyint(seg_dz * 1000.0 * 1024.0)),    // dz
-                  floor_to_int(pz * 1000.0 * 1024.0 + 0.5),                          // pz
-                  t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1,               // t_stop
+                  floor_to_int(oz * 1000.0 * 1024.0 + 0.5) * (INT64_C(1) << 32),   // z0_q
+                  static_cast<int64_t>(std::nearbyint(seg_dz * 1000.0 * 1024.0)),  // dz
+                  floor_to_int(pz * 1000.0 * 1024.0 + 0.5),                        // pz
+                  t_stop > 0 ? static_cast<int64_t>(t_stop * kT) : -1,             // t_stop
                   step_i,
                   step_j,
                   RaySpan{oz, seg_dz, pz, t_stop, free_line(o, p, t_stop, back)}};
@@ -323,15 +331,15 @@ Reject MlsGrid::insert(const float o[3], const float p[3], float variance) {
   // on z (a wall hit by a level beam knows its height far better than its range), plus a floor
   // for the beam's angular spread.
   const double sin_elevation = len > 0 ? dz / len : 1.0;
-  const float variance_z = static_cast<float>(variance * sin_elevation * sin_elevation +
-                                              opt_.min_sigma_z_m * opt_.min_sigma_z_m);
+  const float variance_z =
+      static_cast<float>(variance * sin_elevation * sin_elevation + opt_.min_sigma_z_m * opt_.min_sigma_z_m);
   add_point(touch(ie, je), p[0], p[1], p[2], variance_z);
   ++stats_.points_inserted;
   return Reject::kNone;
 }
 
 MlsGrid::TilePlace MlsGrid::enter_tile(int64_t i, int64_t j, int step_i, int step_j, int64_t ni_fx, int64_t nj_fx,
-                                        int64_t di_fx, int64_t dj_fx) {
+                                       int64_t di_fx, int64_t dj_fx) {
   constexpr int64_t kFar = INT64_C(1) << 60;
   TilePlace t;
   t.ti = i >> kTileBits;
@@ -384,7 +392,7 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
   // One step: the cell entered at (t_in, z_in) is visited and left; where it was left comes back
   // in (t_out, z_out).  Two steps per turn of the loop, the roles swapped, so that no copy of t
   // and z from one cell to the next is needed.
-  auto step = [&](int64_t t_in, int32_t z_in, int64_t& t_out, int32_t& z_out) __attribute__((always_inline)) {
+  auto step = [&](int64_t t_in, int32_t z_in, int64_t & t_out, int32_t & z_out) __attribute__((always_inline)) {
     // Along i or j is a coin toss on diagonal rays: no branch may depend on it.  Every choice
     // (the t the cell is left at, which crossing moves on, the step in memory) is a conditional
     // move on one compare; on x86-64 written as such, because GCC turns the sums into branches
@@ -393,7 +401,7 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
     std::ptrdiff_t move = move_j;
 #if defined(TILTMAP_X86_ASM)
     int64_t t = nj_fx;
-    asm("cmp %[nj], %[ni]\n\t"        // along i: ni <= nj
+    asm("cmp %[nj], %[ni]\n\t"  // along i: ni <= nj
         "cmovle %[ni], %[t]\n\t"
         "cmovg %[ni], %[ni_next]\n\t"
         "cmovle %[nj], %[nj_next]\n\t"
@@ -406,7 +414,12 @@ MlsGrid::TilePlace MlsGrid::walk(const RayWalk& w, int64_t ni_fx, int64_t nj_fx,
 #else
     const bool along_i = ni_fx <= nj_fx;
     t_out = along_i ? ni_fx : nj_fx;
-    if (along_i) { nj_next = nj_fx; move = move_i; } else { ni_next = ni_fx; }
+    if (along_i) {
+      nj_next = nj_fx;
+      move = move_i;
+    } else {
+      ni_next = ni_fx;
+    }
 #endif
     // (z0 + ((t dz) >> 32)) >> 10 in one shift: the same floor.  |z0_q| < 2^57 and |t dz| < 2^58
     // for heights within 32 m and t_out < 1: no overflow.
@@ -461,14 +474,17 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
   auto unlink = [&](int32_t index) {
     changed = true;
     int32_t next = blocks_[static_cast<size_t>(index)].next;
-    if (prev == kNone) c.head = next; else blocks_[static_cast<size_t>(prev)].next = next;
+    if (prev == kNone)
+      c.head = next;
+    else
+      blocks_[static_cast<size_t>(prev)].next = next;
     free_block(index);
     ++stats_.blocks_deleted;
     return next;
   };
   while (bi != kNone) {
     Block& b = blocks_[static_cast<size_t>(bi)];
-    if (b.bottom > hh) break;  // blocks are in height order: nothing above can be touched
+    if (b.bottom > hh) break;               // blocks are in height order: nothing above can be touched
     if (end_cell && b.distance(pz) < cs) {  // the block this beam ends in is never carved by it
       prev = bi;
       bi = b.next;
@@ -479,8 +495,7 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
       // (grazing beams over a floor would otherwise eat the floor ahead of their hit).
       // A patch of one or two hits may be the first hits of a wall (it turns vertical with the
       // next one): it sits where its hits are, like a vertical block.
-      if (zl <= b.z && b.z <= zh &&
-          (b.hits() > opt_.young_patch_hits || ray.passes_near(b.x, b.y, vertical_radius_))) {
+      if (zl <= b.z && b.z <= zh && (b.hits() > opt_.young_patch_hits || ray.passes_near(b.x, b.y, vertical_radius_))) {
         bi = unlink(bi);
       } else {
         prev = bi;
@@ -498,13 +513,13 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
       continue;
     }
     changed = true;
-    if (hl <= b.bottom) {          // cut the bottom
+    if (hl <= b.bottom) {  // cut the bottom
       b.bottom = hh;
       ++stats_.blocks_cut;
-    } else if (hh >= b.top) {      // cut the top: lower the top and the mean
+    } else if (hh >= b.top) {  // cut the top: lower the top and the mean
       b.top = hl;
       ++stats_.blocks_cut;
-    } else {                       // split in two around the hole
+    } else {  // split in two around the hole
       Block upper = b;
       upper.bottom = hh;
       const float span = b.top - b.bottom;
@@ -536,7 +551,7 @@ void MlsGrid::carve_cell(Cell& c, float zl, float zh, bool end_cell, float pz, c
       continue;
     }
     b.z = std::clamp(b.z, b.bottom, b.top);
-    if (b.top - b.bottom < cs) {   // a vertical block left shorter than a cell is gone
+    if (b.top - b.bottom < cs) {  // a vertical block left shorter than a cell is gone
       bi = unlink(bi);
     } else {
       prev = bi;
@@ -606,7 +621,10 @@ void MlsGrid::add_point(Cell& c, float px, float py, float pz, float variance) {
     nb.variance = variance;
     nb.set(1, kHorizontal);
     nb.next = bi;
-    if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
+    if (prev == kNone)
+      c.head = ni;
+    else
+      blocks_[static_cast<size_t>(prev)].next = ni;
     ++stats_.blocks_created;
     widen_band(c, nb);
     return;
@@ -667,7 +685,10 @@ void MlsGrid::fuse_block(Cell& c, const Block& incoming) {
     Block& nb = blocks_[static_cast<size_t>(ni)];
     nb = incoming;
     nb.next = bi;
-    if (prev == kNone) c.head = ni; else blocks_[static_cast<size_t>(prev)].next = ni;
+    if (prev == kNone)
+      c.head = ni;
+    else
+      blocks_[static_cast<size_t>(prev)].next = ni;
     refresh_band(c);
     return;
   }

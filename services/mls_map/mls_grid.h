@@ -53,31 +53,31 @@ struct Cell {
   int32_t head = kNone;
   int16_t observed_lo_mm = INT16_MAX;  // > observed_hi_mm: never observed
   int16_t observed_hi_mm = INT16_MIN;
-  int16_t blocks_lo_mm = INT16_MAX;    // > blocks_hi_mm: no block (padded: see above)
+  int16_t blocks_lo_mm = INT16_MAX;  // > blocks_hi_mm: no block (padded: see above)
   int16_t blocks_hi_mm = INT16_MIN;
   bool observed() const { return observed_lo_mm <= observed_hi_mm; }
 };
 
 struct Options {
-  double cell_size_m = 0.05;      // CELL_SIZE
-  int32_t length_of_grid = 400;   // initial extent along x (cells)
-  int32_t width_of_grid = 400;    // along y
-  double origin_x_m = -8.0;       // world corner of cell (0, 0)
+  double cell_size_m = 0.05;     // CELL_SIZE
+  int32_t length_of_grid = 400;  // initial extent along x (cells)
+  int32_t width_of_grid = 400;   // along y
+  double origin_x_m = -8.0;      // world corner of cell (0, 0)
   double origin_y_m = -7.0;
-  int32_t growth_cells = 2000;    // the map may grow this far beyond the initial extent (each side)
-  double max_abs_z_m = 30.0;      // points and origins beyond |z| are rejected
-  double max_range_m = 30.0;      // rays longer than this are rejected
-  int64_t max_tiles = 4096;       // 48 MiB of cells (10 000 m² at 50 mm); beyond, new area is refused
-  double min_sigma_z_m = 0.002;     // floor of a hit's height uncertainty (beam width, angle)
-  double carve_margin_sigmas = 3.0;   // the carve stops max(m·cell, k·σ) short of the hit
+  int32_t growth_cells = 2000;       // the map may grow this far beyond the initial extent (each side)
+  double max_abs_z_m = 30.0;         // points and origins beyond |z| are rejected
+  double max_range_m = 30.0;         // rays longer than this are rejected
+  int64_t max_tiles = 4096;          // 48 MiB of cells (10 000 m² at 50 mm); beyond, new area is refused
+  double min_sigma_z_m = 0.002;      // floor of a hit's height uncertainty (beam width, angle)
+  double carve_margin_sigmas = 3.0;  // the carve stops max(m·cell, k·σ) short of the hit
   double carve_margin_cells = 0.5;
   // A vertical block sits where its hits are (its mean x, y), not all over its cell: a beam cuts
   // it only when it passes within this distance of that point (horizontally), so a beam grazing
   // a wall inside the wall's cells does not eat the wall.
   double vertical_carve_radius_cells = 0.25;
-  uint32_t young_patch_hits = 3;  // patches with at most this many hits are cut like vertical blocks
-  double traversable_step_m = 0.10;   // Triebel: a neighbour patch within this height
-  int32_t traversable_neighbours = 5; // ... in at least this many of the 8 neighbours
+  uint32_t young_patch_hits = 3;       // patches with at most this many hits are cut like vertical blocks
+  double traversable_step_m = 0.10;    // Triebel: a neighbour patch within this height
+  int32_t traversable_neighbours = 5;  // ... in at least this many of the 8 neighbours
   // A point exactly on a cell boundary belongs to the cell on the sensor's side (the surface ends
   // the free space there); the hit is moved this far back along the beam to find its cell.
   double boundary_epsilon_m = 1e-4;

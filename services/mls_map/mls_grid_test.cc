@@ -1,12 +1,13 @@
 #include "mls_grid.h"
-#include "ray_traversal.h"
+
+#include <gtest/gtest.h>
 
 #include <cmath>
 #include <limits>
 #include <random>
 #include <vector>
 
-#include <gtest/gtest.h>
+#include "ray_traversal.h"
 
 using namespace tiltmap::mls;
 
@@ -198,7 +199,7 @@ TEST(MlsGridPoint, TwoBlocksAPointJoinsBecomeOne) {
   beam(g, 1.025f, 1.025f, 2.0f, 1.025f, 1.025f, 0.0f);
   beam(g, 1.025f, 1.025f, 2.0f, 1.025f, 1.025f, 0.08f);  // > a cell above: a second block
   ASSERT_EQ(blocks_of(g, 20, 20).size(), 2u);
-  beam(g, 1.6f, 1.025f, 0.04f, 1.03f, 1.025f, 0.04f);    // within a cell of both
+  beam(g, 1.6f, 1.025f, 0.04f, 1.03f, 1.025f, 0.04f);  // within a cell of both
   auto b = blocks_of(g, 20, 20);
   ASSERT_EQ(b.size(), 1u);
   EXPECT_EQ(b[0].kind(), kVertical);
@@ -231,7 +232,7 @@ TEST(MlsGridQuery, Traversability) {
   };
   floor_at(50, 50, 0.0f);
   for (int di = -1; di <= 1; ++di) floor_at(50 + di, 51, 0.05f);  // 3 neighbours within 10 cm
-  floor_at(49, 50, 0.0f);                                          // 4
+  floor_at(49, 50, 0.0f);                                         // 4
   const Block& centre = g.block(g.cell(50, 50)->head);
   EXPECT_FALSE(g.traversable(50, 50, centre));
   floor_at(51, 50, 0.15f);  // a step too high does not count
@@ -319,10 +320,15 @@ TEST(MlsGrid, InsertionVisitsExactlyTheReferenceTraversalsCells) {
     MlsGrid g(o);
     const float a[3] = {pos(rng), pos(rng), height(rng)};
     float b[3] = {pos(rng), pos(rng), height(rng)};
-    if (k % 10 == 0) b[1] = a[1];                       // along a row
-    if (k % 10 == 1) b[0] = a[0];                       // along a column
-    if (k % 10 == 2) { b[0] = a[0] + 1.6f; b[1] = a[1] + 1.6f; }  // diagonal
-    if (k % 10 == 3) { b[0] = 0.05f * std::round(b[0] / 0.05f); }  // ends on a cell edge
+    if (k % 10 == 0) b[1] = a[1];  // along a row
+    if (k % 10 == 1) b[0] = a[0];  // along a column
+    if (k % 10 == 2) {
+      b[0] = a[0] + 1.6f;
+      b[1] = a[1] + 1.6f;
+    }  // diagonal
+    if (k % 10 == 3) {
+      b[0] = 0.05f * std::round(b[0] / 0.05f);
+    }  // ends on a cell edge
     ASSERT_EQ(g.insert(a, b, kVar), Reject::kNone);
     const double dx = b[0] - a[0], dy = b[1] - a[1], dz = b[2] - a[2];
     const double len = std::sqrt(dx * dx + dy * dy + dz * dz);

@@ -17,19 +17,25 @@ int main(int argc, char** argv) {
   int holdout = 5;
   std::vector<char*> rest{argv[0]};
   for (int k = 1; k < argc; ++k) {
-    if (!std::strcmp(argv[k], "--replay") && k + 1 < argc) replay = argv[++k];
-    else if (!std::strcmp(argv[k], "--replay-out") && k + 1 < argc) replay_out = argv[++k];
-    else if (!std::strcmp(argv[k], "--holdout") && k + 1 < argc) holdout = std::atoi(argv[++k]);
-    else rest.push_back(argv[k]);
+    if (!std::strcmp(argv[k], "--replay") && k + 1 < argc)
+      replay = argv[++k];
+    else if (!std::strcmp(argv[k], "--replay-out") && k + 1 < argc)
+      replay_out = argv[++k];
+    else if (!std::strcmp(argv[k], "--holdout") && k + 1 < argc)
+      holdout = std::atoi(argv[++k]);
+    else
+      rest.push_back(argv[k]);
   }
   try {
     tiltmap::Config config = tiltmap::Config::from_args(static_cast<int>(rest.size()), rest.data());
-    config.add_usage(config.program() + " [--config FILE] [--set KEY=VALUE]... --replay LOG [--replay-out FILE] "
+    config.add_usage(config.program() +
+                     " [--config FILE] [--set KEY=VALUE]... --replay LOG [--replay-out FILE] "
                      "[--holdout N]   (offline: insert a log's POINTS, print figures; takes the service's "
                      "file and reads its map keys, with no unknown-key check)");
     // The offline replay is a measuring tool, not the service: it takes the service's file whole
     // (checkpoints, channels, ...) and uses only the map's keys, so it does not check for unknown ones.
-    if (!replay.empty() && !config.help_requested()) return tiltmap::mls::run_replay(config, replay, replay_out, holdout);
+    if (!replay.empty() && !config.help_requested())
+      return tiltmap::mls::run_replay(config, replay, replay_out, holdout);
     tiltmap::Service svc("mls_map", config);
     tiltmap::mls::MapServer server(svc, config);
     const bool restore = config.get_bool("restore", true);

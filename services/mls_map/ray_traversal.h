@@ -25,10 +25,12 @@ int64_t traverse_cells(double ox, double oy, double px, double py, Visit&& visit
   const int step_j = dy > 0 ? 1 : -1;
   const double delta_i = dx != 0 ? 1.0 / std::fabs(dx) : inf;
   const double delta_j = dy != 0 ? 1.0 / std::fabs(dy) : inf;
-  double next_i = dx > 0 ? (static_cast<double>(i) + 1 - ox) * delta_i
-                : dx < 0 ? (ox - static_cast<double>(i)) * delta_i : inf;
-  double next_j = dy > 0 ? (static_cast<double>(j) + 1 - oy) * delta_j
-                : dy < 0 ? (oy - static_cast<double>(j)) * delta_j : inf;
+  double next_i = dx > 0   ? (static_cast<double>(i) + 1 - ox) * delta_i
+                  : dx < 0 ? (ox - static_cast<double>(i)) * delta_i
+                           : inf;
+  double next_j = dy > 0   ? (static_cast<double>(j) + 1 - oy) * delta_j
+                  : dy < 0 ? (oy - static_cast<double>(j)) * delta_j
+                           : inf;
   const int64_t n = std::llabs(ie - i) + std::llabs(je - j);
   double t_enter = 0.0;
   for (int64_t k = 0;; ++k) {

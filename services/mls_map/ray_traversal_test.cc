@@ -1,12 +1,12 @@
 #include "ray_traversal.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <random>
 #include <set>
 #include <utility>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 using tiltmap::mls::traverse_cells;
 
@@ -75,8 +75,7 @@ TEST(RayTraversal, NegativeDirectionAndNegativeCells) {
 TEST(RayTraversal, ExactDiagonalThroughCornersStaysFourConnected) {
   auto v = walk(0.5, 0.5, 4.5, 4.5);
   ASSERT_EQ(v.size(), 9u);  // |di| + |dj| + 1
-  for (size_t k = 1; k < v.size(); ++k)
-    EXPECT_EQ(std::abs(v[k].i - v[k - 1].i) + std::abs(v[k].j - v[k - 1].j), 1);
+  for (size_t k = 1; k < v.size(); ++k) EXPECT_EQ(std::abs(v[k].i - v[k - 1].i) + std::abs(v[k].j - v[k - 1].j), 1);
   EXPECT_EQ(v.back().i, 4);
   EXPECT_EQ(v.back().j, 4);
 }
@@ -106,8 +105,10 @@ TEST(RayTraversal, VisitsExactlyTheCellsTheSegmentCrosses) {
     EXPECT_EQ(v.back().i, static_cast<int64_t>(std::floor(px)));
     EXPECT_EQ(v.back().j, static_cast<int64_t>(std::floor(py)));
     // Every cell the segment crosses with a positive length is visited: none skipped.
-    const int64_t i0 = static_cast<int64_t>(std::floor(std::min(ox, px))), i1 = static_cast<int64_t>(std::floor(std::max(ox, px)));
-    const int64_t j0 = static_cast<int64_t>(std::floor(std::min(oy, py))), j1 = static_cast<int64_t>(std::floor(std::max(oy, py)));
+    const int64_t i0 = static_cast<int64_t>(std::floor(std::min(ox, px))),
+                  i1 = static_cast<int64_t>(std::floor(std::max(ox, px)));
+    const int64_t j0 = static_cast<int64_t>(std::floor(std::min(oy, py))),
+                  j1 = static_cast<int64_t>(std::floor(std::max(oy, py)));
     for (int64_t j = j0; j <= j1; ++j)
       for (int64_t i = i0; i <= i1; ++i)
         if (length_in_cell(ox, oy, px, py, i, j) > 1e-9) {

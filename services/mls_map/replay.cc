@@ -2,19 +2,18 @@
 
 #include <chrono>
 #include <climits>
-#include <ctime>
 #include <cstdio>
 #include <cstdlib>
-#include <vector>
-
+#include <ctime>
 #include <lcm/lcm-cpp.hpp>
-#include "tiltmap/cpu_time.h"
 #include <tiltmap_lcm/point_cloud_t.hpp>
+#include <vector>
 
 #include "block_list.h"
 #include "checkpoint.h"
 #include "map_server.h"
 #include "mls_grid.h"
+#include "tiltmap/cpu_time.h"
 
 namespace tiltmap::mls {
 namespace {
@@ -42,7 +41,8 @@ double consistency(const MlsGrid& grid, const std::vector<Scan>& scans, int hold
       ok += r == 0;
       if (r && std::getenv("MLS_WHY_FILE") && !held_out_only) {
         static FILE* f = std::fopen(std::getenv("MLS_WHY_FILE"), "w");
-        std::fprintf(f, "%d %zu %f %f %f %f %f %f\n", r, s, b.origin[0], b.origin[1], b.origin[2], b.point[0], b.point[1], b.point[2]);
+        std::fprintf(f, "%d %zu %f %f %f %f %f %f\n", r, s, b.origin[0], b.origin[1], b.origin[2], b.point[0],
+                     b.point[1], b.point[2]);
       }
       ++why[r & 3];
     }
@@ -139,7 +139,8 @@ int run_replay(const Config& config, const std::string& log_path, const std::str
       if (!held_out(scans[s], s, holdout, true))
         for (const Beam& b : scans[s].beams) partial.insert(b.origin, b.point, b.variance);
     std::printf("mls.replay_sweeps: %lld sweeps\n", static_cast<long long>(sweeps));
-    std::printf("mls.ray_consistency_holdout_sweeps: %.4f fraction\n", consistency(partial, scans, holdout, true, true));
+    std::printf("mls.ray_consistency_holdout_sweeps: %.4f fraction\n",
+                consistency(partial, scans, holdout, true, true));
   }
   std::fflush(stdout);
   if (!out_path.empty()) {

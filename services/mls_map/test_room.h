@@ -26,7 +26,9 @@ inline std::vector<Beam> room_beams(int scans = 120, int per_scan = 120) {
       }
       if (t > 5.6) continue;
       Beam b;
-      b.origin[0] = ox; b.origin[1] = oy; b.origin[2] = oz;
+      b.origin[0] = ox;
+      b.origin[1] = oy;
+      b.origin[2] = oz;
       b.point[0] = static_cast<float>(ox + t * dx);
       b.point[1] = static_cast<float>(oy + t * dy);
       b.point[2] = static_cast<float>(oz + t * dz);

@@ -13,11 +13,10 @@
 #include <filesystem>
 #include <memory>
 #include <string>
-#include <vector>
-
 #include <tiltmap_lcm/nav_grid_t.hpp>
 #include <tiltmap_lcm/nav_path_t.hpp>
 #include <tiltmap_lcm/pose2d_t.hpp>
+#include <vector>
 
 #include "nav_core.h"
 #include "nav_grid_codec.h"
@@ -29,8 +28,7 @@ namespace tn = tiltmap::nav;
 namespace {
 
 // A pose2d_t at `pose` with velocities (vx, vy, omega) in the robot frame.
-tiltmap_lcm::pose2d_t pose_message(int64_t utime, const mrpt::math::TPose2D& pose, double vx, double vy,
-                                   double omega) {
+tiltmap_lcm::pose2d_t pose_message(int64_t utime, const mrpt::math::TPose2D& pose, double vx, double vy, double omega) {
   tiltmap_lcm::pose2d_t m{};
   m.utime = utime;
   m.x = pose.x;
@@ -52,7 +50,8 @@ class NavService {
   // Reads every key it uses; start() then builds the navigator (after Service::end_startup(), so
   // that --help and a misspelt key are answered before the .ini is read).
   NavService(tiltmap::Service& svc, const tn::NavParams& p)
-      : svc_(svc), params_(p),
+      : svc_(svc),
+        params_(p),
         path_channel_(svc.config().get_string("nav.path_channel", "NAV_PATH")),
         cmd_channel_(svc.config().get_string("nav.cmd_channel", "NAV_CMD_VEL")),
         sim_pose_channel_(svc.config().get_string("nav.sim_pose_channel", "NAV_SIM_POSE")),
@@ -70,8 +69,8 @@ class NavService {
     nav_ = std::make_unique<tn::GridNavigator>(params_, ini);
     params_ = nav_->params();
     nav_->set_pose(start_);
-    tiltmap::log_info(std::string(params_.simulate ? "simulated " : "real ") +
-                      tn::kinematics_name(nav_->kinematics()) + " robot, reactive navigator from " + ini.path);
+    tiltmap::log_info(std::string(params_.simulate ? "simulated " : "real ") + tn::kinematics_name(nav_->kinematics()) +
+                      " robot, reactive navigator from " + ini.path);
     for (const auto& note : nav_->config_notes()) tiltmap::log_info("  " + note);
   }
 
@@ -108,8 +107,8 @@ class NavService {
       const double v[3] = {m->vx, m->vy, m->omega};
       const bool vel_ok = std::all_of(v, v + 3, [](double x) { return std::isfinite(x) && std::fabs(x) < 100; });
       if (!vel_ok) svc_.reject("rejected_odometry_velocity", "ROBOT_POSE with a non-finite or absurd velocity");
-      nav_->set_odometry({m->x, m->y, m->theta}, vel_ok ? mrpt::math::TTwist2D(m->vx, m->vy, m->omega)
-                                                        : mrpt::math::TTwist2D(0, 0, 0));
+      nav_->set_odometry({m->x, m->y, m->theta},
+                         vel_ok ? mrpt::math::TTwist2D(m->vx, m->vy, m->omega) : mrpt::math::TTwist2D(0, 0, 0));
       last_odometry_us_ = tiltmap::wall_utime();
       return;
     }
@@ -209,8 +208,10 @@ class NavService {
         paused_since_us_ = now_utime;
         svc_.heartbeat().count("odometry_timeouts");
         char msg[160];
-        std::snprintf(msg, sizeof msg, "no odometry on ROBOT_POSE for %.2f s (nav.odometry_timeout %.2f s): "
-                      "commanding zero velocity, navigation paused", quiet_us * 1e-6, odometry_timeout_us_ * 1e-6);
+        std::snprintf(msg, sizeof msg,
+                      "no odometry on ROBOT_POSE for %.2f s (nav.odometry_timeout %.2f s): "
+                      "commanding zero velocity, navigation paused",
+                      quiet_us * 1e-6, odometry_timeout_us_ * 1e-6);
         tiltmap::log_warn(msg);
       }
       nav_->hold();
@@ -315,8 +316,10 @@ tn::NavParams params_from(const tiltmap::Config& c) {
   p.timeout_s = c.get_double("nav.timeout", 120.0);
   const std::string mode = c.get_string("nav.mode", "sim");
   if (mode != "sim" && mode != "robot")
-    throw tiltmap::ConfigError("nav.mode must be \"sim\" (MRPT's simulator) or \"robot\" (NAV_CMD_VEL out, odometry "
-                               "on ROBOT_POSE in), got \"" + mode + "\"");
+    throw tiltmap::ConfigError(
+        "nav.mode must be \"sim\" (MRPT's simulator) or \"robot\" (NAV_CMD_VEL out, odometry "
+        "on ROBOT_POSE in), got \"" +
+        mode + "\"");
   p.simulate = mode == "sim";
   if (!(p.robot_radius_m > 0 && p.max_speed_m_s > 0 && p.sim_dt_s > 0 && p.scan_range_m > 0 && p.scan_rays >= 3))
     throw tiltmap::ConfigError("nav: radius, speed, sim_dt, scan range must be positive and scan_rays >= 3");

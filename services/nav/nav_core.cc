@@ -1,14 +1,5 @@
 #include "nav_core.h"
 
-#include <cerrno>
-#include <cmath>
-#include <cstdlib>
-#include <cstring>
-#include <filesystem>
-#include <fstream>
-#include <sstream>
-#include <stdexcept>
-
 #include <mrpt/config/CConfigFileMemory.h>
 #include <mrpt/core/Clock.h>
 #include <mrpt/kinematics/CVehicleSimul_DiffDriven.h>
@@ -23,6 +14,15 @@
 #include <mrpt/poses/CPose2D.h>
 #include <mrpt/system/datetime.h>
 
+#include <cerrno>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <stdexcept>
+
 #ifndef TILTMAP_NAV_INI_DIR
 #define TILTMAP_NAV_INI_DIR "."
 #endif
@@ -31,17 +31,19 @@ namespace tiltmap::nav {
 
 const char* state_name(NavState s) {
   switch (s) {
-    case NavState::kIdle: return "idle";
-    case NavState::kNavigating: return "navigating";
-    case NavState::kReached: return "reached";
-    case NavState::kFailed: return "failed";
+    case NavState::kIdle:
+      return "idle";
+    case NavState::kNavigating:
+      return "navigating";
+    case NavState::kReached:
+      return "reached";
+    case NavState::kFailed:
+      return "failed";
   }
   return "?";
 }
 
-const char* kinematics_name(Kinematics k) {
-  return k == Kinematics::kDiffDrive ? "differential drive" : "holonomic";
-}
+const char* kinematics_name(Kinematics k) { return k == Kinematics::kDiffDrive ? "differential drive" : "holonomic"; }
 
 // ---------------------------------------------------------------------------- the .ini on disk
 
@@ -90,11 +92,12 @@ ReactiveIni read_reactive_ini(const std::string& path) {
     if (c == '[' && line.find(']', first) != std::string::npos) continue;
     const auto eq = line.find('=');
     if (eq != std::string::npos && eq > first) continue;
-    throw std::runtime_error(path + ":" + std::to_string(n) + ": not an ini line ([section], key = value, # comment): " +
-                             line.substr(first, 80));
+    throw std::runtime_error(path + ":" + std::to_string(n) +
+                             ": not an ini line ([section], key = value, # comment): " + line.substr(first, 80));
   }
   if (ini.text.find("[CReactiveNavigationSystem]") == std::string::npos)
-    throw std::runtime_error(path + ": no [CReactiveNavigationSystem] section (PTG_COUNT, PTG0_Type, ...): "
+    throw std::runtime_error(path +
+                             ": no [CReactiveNavigationSystem] section (PTG_COUNT, PTG0_Type, ...): "
                              "not a configuration for MRPT's CReactiveNavigationSystem");
   return ini;
 }
@@ -111,8 +114,7 @@ std::string mrpt_message(const std::string& what) {
     if (first == std::string::npos) continue;
     line = line.substr(first);
     if (line.rfind("Message:", 0) == 0) return line.substr(line.find_first_not_of(" ", 8));
-    if (line.rfind("==", 0) == 0 || line.rfind("[", 0) == 0 || line.find("Call stack") != std::string::npos)
-      continue;
+    if (line.rfind("==", 0) == 0 || line.rfind("[", 0) == 0 || line.find("Call stack") != std::string::npos) continue;
     if (best.empty()) best = line;
   }
   return best.empty() ? what : best;
@@ -264,23 +266,26 @@ GridNavigator::GridNavigator(const NavParams& params, const ReactiveIni& ini) : 
   for (int i = 0; i < n_ptg; ++i) {
     const std::string key = "PTG" + std::to_string(i) + "_Type";
     const std::string type = cfg.read_string(kNav, key, "", false);
-    if (type.rfind("CPTG_DiffDrive_", 0) == 0) diff = true;
-    else if (type.rfind("CPTG_Holo_", 0) == 0) holo = true;
+    if (type.rfind("CPTG_DiffDrive_", 0) == 0)
+      diff = true;
+    else if (type.rfind("CPTG_Holo_", 0) == 0)
+      holo = true;
     else
       throw std::runtime_error(who + ": [CReactiveNavigationSystem] " + key + " = '" + type +
                                "': not a PTG this navigator can drive (CPTG_Holo_Blend, CPTG_DiffDrive_C, "
                                "CPTG_DiffDrive_alpha, CPTG_DiffDrive_CC, CPTG_DiffDrive_CCS, CPTG_DiffDrive_CS)");
   }
   if (holo && diff)
-    throw std::runtime_error(who + ": PTGs of both families (CPTG_Holo_* and CPTG_DiffDrive_*): a robot is "
+    throw std::runtime_error(who +
+                             ": PTGs of both families (CPTG_Holo_* and CPTG_DiffDrive_*): a robot is "
                              "holonomic or differential-drive, not both");
   kinematics_ = diff ? Kinematics::kDiffDrive : Kinematics::kHolonomic;
 
   // What the .ini leaves out, the toml's values fill in; what it says, wins.
   auto fill = [&](const char* section, const std::string& key, const std::string& value, const char* from) {
     if (cfg.keyExists(section, key)) {
-      notes_.push_back(std::string("[") + section + "] " + key + " = " + cfg.read_string(section, key, "") +
-                       " (from " + who + ")");
+      notes_.push_back(std::string("[") + section + "] " + key + " = " + cfg.read_string(section, key, "") + " (from " +
+                       who + ")");
     } else {
       cfg.write(section, key, value);
       notes_.push_back(std::string("[") + section + "] " + key + " = " + value + " (from " + from + ")");
@@ -301,13 +306,16 @@ GridNavigator::GridNavigator(const NavParams& params, const ReactiveIni& ini) : 
   cfg.read_vector(kNav, "RobotModel_shape2D_xs", std::vector<double>(), xs, false);
   cfg.read_vector(kNav, "RobotModel_shape2D_ys", std::vector<double>(), ys, false);
   if (xs.size() != ys.size() || (!xs.empty() && xs.size() < 3))
-    throw std::runtime_error(who + ": RobotModel_shape2D_xs and _ys must be two lists of the same length, "
+    throw std::runtime_error(who +
+                             ": RobotModel_shape2D_xs and _ys must be two lists of the same length, "
                              "at least 3 vertices");
   double polygon_r = 0;
   for (size_t i = 0; i < xs.size(); ++i) polygon_r = std::max(polygon_r, std::hypot(xs[i], ys[i]));
   const double circle_r = cfg.read_double(kNav, "RobotModel_circular_shape_radius", 0.0, false);
   if (circle_r < 0) throw std::runtime_error(who + ": RobotModel_circular_shape_radius must not be negative");
-  const char* radius_from = circle_r > 0 ? "RobotModel_circular_shape_radius" : !xs.empty() ? "RobotModel_shape2D" : "nav.robot_radius";
+  const char* radius_from = circle_r > 0  ? "RobotModel_circular_shape_radius"
+                            : !xs.empty() ? "RobotModel_shape2D"
+                                          : "nav.robot_radius";
   // The planner grows obstacles by one radius: the circle, else the polygon's farthest vertex.
   params_.robot_radius_m = circle_r > 0 ? circle_r : polygon_r > 0 ? polygon_r : params_.robot_radius_m;
   if (circle_r <= 0) cfg.write(kNav, "RobotModel_circular_shape_radius", fmt(params_.robot_radius_m));
@@ -321,9 +329,10 @@ GridNavigator::GridNavigator(const NavParams& params, const ReactiveIni& ini) : 
     cfg.write(kNav, "RobotModel_shape2D_xs", sx);
     cfg.write(kNav, "RobotModel_shape2D_ys", sy);
   }
-  notes_.push_back("robot radius for the planner " + fmt(params_.robot_radius_m) + " m (from " +
-                   (std::string(radius_from) == "nav.robot_radius" ? std::string("nav.robot_radius")
-                                                                    : who + " " + radius_from) + ")");
+  notes_.push_back(
+      "robot radius for the planner " + fmt(params_.robot_radius_m) + " m (from " +
+      (std::string(radius_from) == "nav.robot_radius" ? std::string("nav.robot_radius") : who + " " + radius_from) +
+      ")");
   params_.max_speed_m_s = cfg.read_double(kPtgBased, "robotMax_V_mps", params_.max_speed_m_s, false);
   params_.max_turn_deg_s = cfg.read_double(kPtgBased, "robotMax_W_degps", params_.max_turn_deg_s, false);
   if (!(params_.robot_radius_m > 0 && params_.max_speed_m_s > 0 && params_.max_turn_deg_s > 0))
@@ -340,13 +349,14 @@ GridNavigator::GridNavigator(const NavParams& params, const ReactiveIni& ini) : 
     set_clock(0.0);
     if (kinematics_ == Kinematics::kDiffDrive) {
       auto sim = std::make_unique<mrpt::kinematics::CVehicleSimul_DiffDriven>();
-      robot_ = std::make_unique<SimRobot<mrpt::nav::CRobot2NavInterfaceForSimulator_DiffDriven,
-                                         mrpt::kinematics::CVehicleSimul_DiffDriven>>(*sim, *this);
+      robot_ = std::make_unique<
+          SimRobot<mrpt::nav::CRobot2NavInterfaceForSimulator_DiffDriven, mrpt::kinematics::CVehicleSimul_DiffDriven>>(
+          *sim, *this);
       sim_ = std::move(sim);
     } else {
       auto sim = std::make_unique<mrpt::kinematics::CVehicleSimul_Holo>();
-      robot_ = std::make_unique<SimRobot<mrpt::nav::CRobot2NavInterfaceForSimulator_Holo,
-                                         mrpt::kinematics::CVehicleSimul_Holo>>(*sim, *this);
+      robot_ = std::make_unique<
+          SimRobot<mrpt::nav::CRobot2NavInterfaceForSimulator_Holo, mrpt::kinematics::CVehicleSimul_Holo>>(*sim, *this);
       sim_ = std::move(sim);
     }
   } else {
@@ -404,8 +414,10 @@ void GridNavigator::set_grid(const mrpt::maps::COccupancyGridMap2D& grid) {
 }
 
 void GridNavigator::set_pose(const mrpt::math::TPose2D& pose) {
-  if (sim_) sim_->setCurrentGTPose(pose);
-  else set_odometry(pose, {0, 0, 0});
+  if (sim_)
+    sim_->setCurrentGTPose(pose);
+  else
+    set_odometry(pose, {0, 0, 0});
 }
 
 void GridNavigator::set_odometry(const mrpt::math::TPose2D& pose, const mrpt::math::TTwist2D& vel_robot) {

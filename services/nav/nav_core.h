@@ -6,11 +6,6 @@
 // COccupancyGridMap2D::laserScanSimulator on the same grid, so the reactive layer sees table tops
 // and drops as walls.  Nothing of MRPT re-implemented; no LCM here.
 #pragma once
-#include <deque>
-#include <memory>
-#include <string>
-#include <vector>
-
 #include <mrpt/kinematics/CVehicleSimulVirtualBase.h>
 #include <mrpt/maps/COccupancyGridMap2D.h>
 #include <mrpt/math/TPoint2D.h>
@@ -18,16 +13,21 @@
 #include <mrpt/math/TTwist2D.h>
 #include <mrpt/nav/reactive/CReactiveNavigationSystem.h>
 
+#include <deque>
+#include <memory>
+#include <string>
+#include <vector>
+
 namespace tiltmap::nav {
 
 struct NavParams {
   // Radius and speeds: fill what the .ini leaves out (the .ini wins); after the GridNavigator is
   // built, params() holds the values in force.
-  double robot_radius_m = 0.20;      // footprint radius for the planner (and the PTGs' shape)
-  double max_speed_m_s = 0.6;        // linear speed limit
-  double max_turn_deg_s = 90.0;      // angular speed limit
-  double planner_step_m = 0.25;      // PlannerSimple2D::minStepInReturnedPath
-  double goal_tolerance_m = 0.15;    // the goal counts as reached within this distance
+  double robot_radius_m = 0.20;    // footprint radius for the planner (and the PTGs' shape)
+  double max_speed_m_s = 0.6;      // linear speed limit
+  double max_turn_deg_s = 90.0;    // angular speed limit
+  double planner_step_m = 0.25;    // PlannerSimple2D::minStepInReturnedPath
+  double goal_tolerance_m = 0.15;  // the goal counts as reached within this distance
   double waypoint_tolerance_m = 0.30;
   double sim_dt_s = 0.05;            // simulation step (also the reactive period)
   double scan_range_m = 4.0;         // the virtual laser's maximum range
@@ -107,8 +107,9 @@ class GridNavigator {
   const std::string& last_error() const { return error_; }
 
  private:
-  template <class Base, class Sim> class SimRobot;  // MRPT's simulator interface + the virtual laser
-  class RealRobot;                                  // odometry in, command out
+  template <class Base, class Sim>
+  class SimRobot;   // MRPT's simulator interface + the virtual laser
+  class RealRobot;  // odometry in, command out
   void sense_at(const mrpt::math::TPose2D& pose, mrpt::maps::CSimplePointsMap& obstacles) const;
   void stop_command(const mrpt::kinematics::CVehicleVelCmd& cmd);
 

@@ -7,14 +7,14 @@
 //
 // --ini: the reactive navigator's MRPT .ini (default: the shipped holonomic.ini); a relative name
 // is looked for in the working directory, then among the shipped examples (services/nav/).
+#include <mrpt/io/CFileGZInputStream.h>
+#include <mrpt/serialization/CArchive.h>
+
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <string>
-
-#include <mrpt/io/CFileGZInputStream.h>
-#include <mrpt/serialization/CArchive.h>
 
 #include "nav_core.h"
 
@@ -25,9 +25,10 @@
 namespace tn = tiltmap::nav;
 
 int main(int argc, char** argv) {
-  const char* usage = "usage: tiltmap-nav-offline GRIDMAP [--cells OUT] [--start X Y TH] [--goal X Y] "
-                      "[--robot-radius R] [--unknown-is-obstacle] [--max-speed V] [--ini REACTIVE.ini]\n"
-                      "       tiltmap-nav-offline --help | --version\n";
+  const char* usage =
+      "usage: tiltmap-nav-offline GRIDMAP [--cells OUT] [--start X Y TH] [--goal X Y] "
+      "[--robot-radius R] [--unknown-is-obstacle] [--max-speed V] [--ini REACTIVE.ini]\n"
+      "       tiltmap-nav-offline --help | --version\n";
   if (argc >= 2 && std::strcmp(argv[1], "--help") == 0) {
     std::fputs(usage, stdout);
     return 0;
@@ -54,15 +55,39 @@ int main(int argc, char** argv) {
         std::exit(2);
       }
     };
-    if (a == "--cells") { need(1); cells_out = argv[++i]; }
-    else if (a == "--start") { need(3); start.x = std::atof(argv[++i]); start.y = std::atof(argv[++i]); start.phi = std::atof(argv[++i]); }
-    else if (a == "--goal") { need(2); goal.x = std::atof(argv[++i]); goal.y = std::atof(argv[++i]); have_goal = true; }
-    else if (a == "--robot-radius") { need(1); params.robot_radius_m = std::atof(argv[++i]); }
-    else if (a == "--max-speed") { need(1); params.max_speed_m_s = std::atof(argv[++i]); }
-    else if (a == "--unknown-is-obstacle") params.unknown_is_obstacle = true;
-    else if (a == "--ini") { need(1); ini_name = argv[++i]; }
-    else if (a == "--scan") { need(2); scan_at = true; sx = std::atof(argv[++i]); sy = std::atof(argv[++i]); }
-    else { std::fprintf(stderr, "unknown argument %s\n", a.c_str()); return 2; }
+    if (a == "--cells") {
+      need(1);
+      cells_out = argv[++i];
+    } else if (a == "--start") {
+      need(3);
+      start.x = std::atof(argv[++i]);
+      start.y = std::atof(argv[++i]);
+      start.phi = std::atof(argv[++i]);
+    } else if (a == "--goal") {
+      need(2);
+      goal.x = std::atof(argv[++i]);
+      goal.y = std::atof(argv[++i]);
+      have_goal = true;
+    } else if (a == "--robot-radius") {
+      need(1);
+      params.robot_radius_m = std::atof(argv[++i]);
+    } else if (a == "--max-speed") {
+      need(1);
+      params.max_speed_m_s = std::atof(argv[++i]);
+    } else if (a == "--unknown-is-obstacle")
+      params.unknown_is_obstacle = true;
+    else if (a == "--ini") {
+      need(1);
+      ini_name = argv[++i];
+    } else if (a == "--scan") {
+      need(2);
+      scan_at = true;
+      sx = std::atof(argv[++i]);
+      sy = std::atof(argv[++i]);
+    } else {
+      std::fprintf(stderr, "unknown argument %s\n", a.c_str());
+      return 2;
+    }
   }
   tn::ReactiveIni ini;
   try {
@@ -85,7 +110,8 @@ int main(int argc, char** argv) {
     std::ofstream out(cells_out, std::ios::binary);
     for (unsigned y = 0; y < grid.getSizeY(); ++y)
       for (unsigned x = 0; x < grid.getSizeX(); ++x) {
-        const auto v = static_cast<unsigned char>(std::lround(grid.getCell(static_cast<int>(x), static_cast<int>(y)) * 255));
+        const auto v =
+            static_cast<unsigned char>(std::lround(grid.getCell(static_cast<int>(x), static_cast<int>(y)) * 255));
         out.put(static_cast<char>(v));
       }
   }

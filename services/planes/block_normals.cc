@@ -10,14 +10,13 @@
 // quadratic left); the halves are solved flattest floor first, so that the losers stop at a
 // lower bound; and only the winner's normal is computed (cross products of the rows of
 // C - λ0·I).  No allocation per block.
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 
-#include <Eigen/Geometry>
-
 #include "cell_index.h"
-#include "tiltmap/simd.h"
 #include "plane_detector.h"
+#include "tiltmap/simd.h"
 
 namespace tiltmap::planes {
 namespace {
@@ -34,8 +33,16 @@ struct Moments {
 #endif
   }
   void add_point(double x, double y, double z) {
-    v[0] += 1; v[1] += x; v[2] += y; v[3] += z;
-    v[4] += x * x; v[5] += x * y; v[6] += x * z; v[7] += y * y; v[8] += y * z; v[9] += z * z;
+    v[0] += 1;
+    v[1] += x;
+    v[2] += y;
+    v[3] += z;
+    v[4] += x * x;
+    v[5] += x * y;
+    v[6] += x * z;
+    v[7] += y * y;
+    v[8] += y * z;
+    v[9] += z * z;
   }
 };
 
@@ -61,8 +68,8 @@ struct Cov {
 Cov covariance(const Moments& m) {
   const double inv_n = 1.0 / m.v[0];  // one division, not nine (they are most of the time here)
   const double mx = m.v[1] * inv_n, my = m.v[2] * inv_n, mz = m.v[3] * inv_n;
-  return {{m.v[4] * inv_n - mx * mx, m.v[5] * inv_n - mx * my, m.v[6] * inv_n - mx * mz,
-           m.v[7] * inv_n - my * my, m.v[8] * inv_n - my * mz, m.v[9] * inv_n - mz * mz}};
+  return {{m.v[4] * inv_n - mx * mx, m.v[5] * inv_n - mx * my, m.v[6] * inv_n - mx * mz, m.v[7] * inv_n - my * my,
+           m.v[8] * inv_n - my * mz, m.v[9] * inv_n - mz * mz}};
 }
 
 // The characteristic cubic of a set's covariance, det(λI - C) = λ³ - t λ² + c1 λ - c0, and the
@@ -124,13 +131,15 @@ bool solve_flatness(const Cubic& k, double& lambda0, double& flatness, double be
 
 // The eigenvector of λ0: the longest cross product of two rows of C - λ0·I.
 Eigen::Vector3d smallest_eigenvector(const Cov& c, double l) {
-  const Eigen::Vector3d r0(c.a[0] - l, c.a[1], c.a[2]), r1(c.a[1], c.a[3] - l, c.a[4]),
-      r2(c.a[2], c.a[4], c.a[5] - l);
+  const Eigen::Vector3d r0(c.a[0] - l, c.a[1], c.a[2]), r1(c.a[1], c.a[3] - l, c.a[4]), r2(c.a[2], c.a[4], c.a[5] - l);
   Eigen::Vector3d best = r0.cross(r1);
   double nb = best.squaredNorm();
   for (const Eigen::Vector3d& v : {Eigen::Vector3d(r0.cross(r2)), Eigen::Vector3d(r1.cross(r2))}) {
     const double nv = v.squaredNorm();
-    if (nv > nb) { best = v; nb = nv; }
+    if (nv > nb) {
+      best = v;
+      nb = nv;
+    }
   }
   if (!(nb > 0)) return Eigen::Vector3d::Zero();
   return best / std::sqrt(nb);
@@ -156,7 +165,8 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
     const size_t m = order.size();
     const double points_per_block = vertical ? 3 : 1;
     // Per position in `order`: the span (bottom, -top) and the moments.
-    span.resize(2 * m); own.resize(m);
+    span.resize(2 * m);
+    own.resize(m);
     for (size_t q = 0; q < m; ++q) {
       const Block& b = blocks[order[q]];
       span[2 * q] = double(b.z - b.height);
@@ -191,8 +201,11 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
             a3 = _mm_add_pd(a3, _mm_and_pd(mask, _mm_loadu_pd(v + 6)));
             a4 = _mm_add_pd(a4, _mm_and_pd(mask, _mm_loadu_pd(v + 8)));
           }
-          _mm_storeu_pd(acc.v, a0); _mm_storeu_pd(acc.v + 2, a1); _mm_storeu_pd(acc.v + 4, a2);
-          _mm_storeu_pd(acc.v + 6, a3); _mm_storeu_pd(acc.v + 8, a4);
+          _mm_storeu_pd(acc.v, a0);
+          _mm_storeu_pd(acc.v + 2, a1);
+          _mm_storeu_pd(acc.v + 4, a2);
+          _mm_storeu_pd(acc.v + 6, a3);
+          _mm_storeu_pd(acc.v + 8, a4);
 #else
           for (int o = cut[seg]; o < cut[seg + 1]; ++o)
             if (span[2 * o] <= top && -span[2 * o + 1] >= bottom) acc.add(own[o]);
@@ -204,7 +217,11 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
       Cov best_cov{};
       double best_l = 0, best_flat = 1e9, l, flat;
       Cubic cubic;
-      if (prepare_cubic(full, cubic) && solve_flatness(cubic, l, flat)) { best_cov = cubic.cov; best_l = l; best_flat = flat; }
+      if (prepare_cubic(full, cubic) && solve_flatness(cubic, l, flat)) {
+        best_cov = cubic.cov;
+        best_l = l;
+        best_flat = flat;
+      }
       if (best_flat > kFlatEnough) {
         // Maybe an edge: the +i, -i, +j and -j halves of the neighbourhood, each with the block.
         // The flattest wins (on a tie, the first in this order).  They are solved in the order
@@ -223,8 +240,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
           if (!prepare_cubic(half, halves[h])) continue;
           floor_of[h] = halves[h].flatness_floor();
           int at = count++;  // insertion by floor, stable
-          for (; at > 0 && floor_of[order_of[at - 1]] > floor_of[h]; --at)
-            order_of[at] = order_of[at - 1];
+          for (; at > 0 && floor_of[order_of[at - 1]] > floor_of[h]; --at) order_of[at] = order_of[at - 1];
           order_of[at] = h;
         }
         int best_half = 4;
@@ -234,7 +250,10 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
           const bool wins_tie = best_half < 4 && h < best_half;
           if (!solve_flatness(halves[h], l, flat, wins_tie ? std::nextafter(best_flat, INFINITY) : best_flat)) continue;
           if (flat < best_flat || (wins_tie && flat == best_flat)) {
-            best_cov = halves[h].cov; best_l = l; best_flat = flat; best_half = h;
+            best_cov = halves[h].cov;
+            best_l = l;
+            best_flat = flat;
+            best_half = h;
           }
         }
       }

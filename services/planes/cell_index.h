@@ -28,8 +28,10 @@ struct CellBounds {
     c.min_j = c.max_j = block_at(0).j;
     for (size_t k = 1; k < n; ++k) {
       const Block& b = block_at(k);
-      c.min_i = std::min(c.min_i, b.i); c.max_i = std::max(c.max_i, b.i);
-      c.min_j = std::min(c.min_j, b.j); c.max_j = std::max(c.max_j, b.j);
+      c.min_i = std::min(c.min_i, b.i);
+      c.max_i = std::max(c.max_i, b.i);
+      c.min_j = std::min(c.min_j, b.j);
+      c.max_j = std::max(c.max_j, b.j);
     }
     c.dense = c.ni() * c.nj() <= std::max<int64_t>(4'000'000, 16 * int64_t(n));
     return c;
@@ -41,11 +43,15 @@ class CellIndex {
   explicit CellIndex(const std::vector<Block>& blocks) {
     if (blocks.empty()) return;
     const CellBounds box = CellBounds::of(blocks.size(), [&](size_t k) -> const Block& { return blocks[k]; });
-    min_i_ = box.min_i; max_i_ = box.max_i; min_j_ = box.min_j; max_j_ = box.max_j;
+    min_i_ = box.min_i;
+    max_i_ = box.max_i;
+    min_j_ = box.min_j;
+    max_j_ = box.max_j;
     const int64_t ni = box.ni(), nj = box.nj();
     dense_ = box.dense;
     if (dense_) {
-      ni_ = static_cast<int>(ni); nj_ = static_cast<int>(nj);
+      ni_ = static_cast<int>(ni);
+      nj_ = static_cast<int>(nj);
       start_.assign(size_t(ni * nj) + 1, 0);
       for (const Block& b : blocks) ++start_[cell(b.i, b.j) + 1];
       for (size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
@@ -105,7 +111,10 @@ class KindGrid {
     if (order_.empty()) return;
     const CellBounds box =
         CellBounds::of(order_.size(), [&](size_t k) -> const Block& { return blocks[size_t(order_[k])]; });
-    min_i_ = box.min_i; max_i_ = box.max_i; min_j_ = box.min_j; max_j_ = box.max_j;
+    min_i_ = box.min_i;
+    max_i_ = box.max_i;
+    min_j_ = box.min_j;
+    max_j_ = box.max_j;
     const int64_t ni = box.ni(), nj = box.nj();
     dense_ = box.dense;
     if (dense_) {
@@ -138,7 +147,8 @@ class KindGrid {
     return int(std::lower_bound(keys_.begin(), keys_.end(), key,
                                 [](const std::pair<int32_t, int32_t>& a, const std::pair<int64_t, int64_t>& b) {
                                   return a.first != b.first ? a.first < b.first : a.second < b.second;
-                                }) - keys_.begin());
+                                }) -
+               keys_.begin());
   }
   // f(dj, cut) for the rows j + dj (dj = -r .. r, ascending) that can hold blocks, cut as row() gives.
   template <class F>
@@ -183,15 +193,24 @@ class CellSet {
   explicit CellSet(const std::vector<Block>& blocks) {
     if (blocks.empty()) return;
     const CellBounds box = CellBounds::of(blocks.size(), [&](size_t k) -> const Block& { return blocks[k]; });
-    min_i_ = box.min_i; max_i_ = box.max_i; min_j_ = box.min_j; max_j_ = box.max_j;
+    min_i_ = box.min_i;
+    max_i_ = box.max_i;
+    min_j_ = box.min_j;
+    max_j_ = box.max_j;
     dense_ = box.dense;
-    if (dense_) { ni_ = box.ni(); bits_.assign(size_t(box.ni() * box.nj()), 0); }
+    if (dense_) {
+      ni_ = box.ni();
+      bits_.assign(size_t(box.ni() * box.nj()), 0);
+    }
   }
   void insert(int64_t i, int64_t j) {
     if (dense_) {
       if (!inside(i, j)) return;
       char& b = bits_[index(i, j)];
-      if (!b) { b = 1; marked_.push_back(index(i, j)); }
+      if (!b) {
+        b = 1;
+        marked_.push_back(index(i, j));
+      }
     } else {
       sparse_.insert(key(i, j));
     }

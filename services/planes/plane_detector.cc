@@ -1,15 +1,14 @@
 // The thesis' Efficient RANSAC on MLS blocks (docs/design.md §6; thesis §6.5 steps 1-6, §4.4.2).
 #include "plane_detector.h"
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <random>
 #include <cstdlib>
 #include <cstring>
+#include <random>
 #include <unordered_set>
-
-#include <Eigen/Eigenvalues>
 
 #include "cell_index.h"
 #include "tiltmap/simd.h"
@@ -18,16 +17,14 @@ namespace tiltmap::planes {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double ms_since(Clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
 // A candidate plane and the blocks it scored (all still unassigned when it was scored).
 struct Candidate {
   Eigen::Vector3d point, normal;
   bool vertical = false;
-  int64_t count = 0;    // its score: inliers when it was drawn
-  int64_t similar = 0;  // unassigned blocks of its kind with a normal within max_angle
+  int64_t count = 0;     // its score: inliers when it was drawn
+  int64_t similar = 0;   // unassigned blocks of its kind with a normal within max_angle
   bool refined = false;  // its plane was refitted on its inliers and scored again (see below)
 };
 
@@ -60,10 +57,18 @@ class NormalIndex {
         ++start[size_t(key) + 1];
       }
       for (size_t c = 1; c < start.size(); ++c) start[c] += start[c - 1];
-      for (size_t q = 0; q < m; ++q) keyed[size_t(start[size_t(key_of[q])]++)] = {key_of[q], members[q]};  // members ascend
+      for (size_t q = 0; q < m; ++q)
+        keyed[size_t(start[size_t(key_of[q])]++)] = {key_of[q], members[q]};  // members ascend
     }
-    cx_.resize(m); cy_.resize(m); cz_.resize(m); nx_.resize(m); ny_.resize(m); nz_.resize(m);
-    w_.resize(m); block_.resize(m); alive_.assign(m, 1);
+    cx_.resize(m);
+    cy_.resize(m);
+    cz_.resize(m);
+    nx_.resize(m);
+    ny_.resize(m);
+    nz_.resize(m);
+    w_.resize(m);
+    block_.resize(m);
+    alive_.assign(m, 1);
     pos_.assign(nblocks, -1);
     std::vector<std::pair<double, int>> run;
     for (size_t b0 = 0; b0 < m;) {
@@ -89,8 +94,12 @@ class NormalIndex {
       for (size_t q = b0; q < b1; ++q) {
         const int k = run[q - b0].second;
         const Eigen::Vector3f c = centres[k].cast<float>(), nn = normals[k].cast<float>();
-        cx_[q] = c.x(); cy_[q] = c.y(); cz_[q] = c.z();
-        nx_[q] = nn.x(); ny_[q] = nn.y(); nz_[q] = nn.z();
+        cx_[q] = c.x();
+        cy_[q] = c.y();
+        cz_[q] = c.z();
+        nx_[q] = nn.x();
+        ny_[q] = nn.y();
+        nz_[q] = nn.z();
         w_[q] = run[q - b0].first;
         block_[q] = k;
         pos_[k] = int(q);
@@ -123,9 +132,9 @@ class NormalIndex {
   }
 
   // Blocks within eps of the plane whose normal is within max_angle of its normal (unoriented),
-  // sorted when `inliers` is given; `similar` = blocks whose normal is within max_angle. 
-  void score(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double eps, double cos_max,
-             std::vector<int>* inliers, int64_t& count, int64_t& similar) const {
+  // sorted when `inliers` is given; `similar` = blocks whose normal is within max_angle.
+  void score(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double eps, double cos_max, std::vector<int>* inliers,
+             int64_t& count, int64_t& similar) const {
     if (inliers) inliers->clear();
     int64_t n_similar = 0, n_count = 0;
     const float px = float(p.x()), py = float(p.y()), pz = float(p.z());
@@ -136,7 +145,7 @@ class NormalIndex {
       if (bk.live == 0) continue;
       const double dot = nq.dot(bk.b);
       const double cb = std::fabs(dot);
-      if (cb < bk.cos_out) continue;  // every member's normal is too far
+      if (cb < bk.cos_out) continue;      // every member's normal is too far
       const bool whole = cb > bk.cos_in;  // every member's normal is near enough
       if (whole) n_similar += bk.live;
       int q0 = bk.begin, q1 = bk.end;
@@ -178,18 +187,20 @@ class NormalIndex {
         const __m128 abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7fffffff));
         const __m128i zero = _mm_setzero_si128();
         for (; q + 4 <= q1; q += 4) {
-          __m128 nd = _mm_add_ps(_mm_add_ps(_mm_mul_ps(vqx, _mm_loadu_ps(nx + q)), _mm_mul_ps(vqy, _mm_loadu_ps(ny + q))),
-                                 _mm_mul_ps(vqz, _mm_loadu_ps(nz + q)));
+          __m128 nd =
+              _mm_add_ps(_mm_add_ps(_mm_mul_ps(vqx, _mm_loadu_ps(nx + q)), _mm_mul_ps(vqy, _mm_loadu_ps(ny + q))),
+                         _mm_mul_ps(vqz, _mm_loadu_ps(nz + q)));
           nd = _mm_and_ps(nd, abs_mask);
-          __m128 dist = _mm_add_ps(
-              _mm_add_ps(_mm_mul_ps(vqx, _mm_sub_ps(_mm_loadu_ps(cx + q), vpx)), _mm_mul_ps(vqy, _mm_sub_ps(_mm_loadu_ps(cy + q), vpy))),
-              _mm_mul_ps(vqz, _mm_sub_ps(_mm_loadu_ps(cz + q), vpz)));
+          __m128 dist = _mm_add_ps(_mm_add_ps(_mm_mul_ps(vqx, _mm_sub_ps(_mm_loadu_ps(cx + q), vpx)),
+                                              _mm_mul_ps(vqy, _mm_sub_ps(_mm_loadu_ps(cy + q), vpy))),
+                                   _mm_mul_ps(vqz, _mm_sub_ps(_mm_loadu_ps(cz + q), vpz)));
           dist = _mm_and_ps(dist, abs_mask);
           int32_t a4;
           std::memcpy(&a4, alive + q, 4);
           __m128i a = _mm_unpacklo_epi16(_mm_unpacklo_epi8(_mm_cvtsi32_si128(a4), zero), zero);
           const __m128 ok = _mm_and_ps(_mm_castsi128_ps(_mm_cmpgt_epi32(a, zero)), _mm_cmpge_ps(nd, vc));
-          static constexpr int8_t kBits[16] = {0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4};  // no popcnt in x86-64 v1
+          static constexpr int8_t kBits[16] = {0, 1, 1, 2, 1, 2, 2, 3,
+                                               1, 2, 2, 3, 2, 3, 3, 4};  // no popcnt in x86-64 v1
           sim += kBits[_mm_movemask_ps(ok)];
           cnt += kBits[_mm_movemask_ps(_mm_and_ps(ok, _mm_cmple_ps(dist, ve)))];
         }
@@ -268,8 +279,15 @@ bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members
                Eigen::Vector3d& normal) {
   double sx = 0, sy = 0, sz = 0, xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0, n = 0;
   auto add = [&](double x, double y, double z) {
-    sx += x; sy += y; sz += z;
-    xx += x * x; xy += x * y; xz += x * z; yy += y * y; yz += y * z; zz += z * z;
+    sx += x;
+    sy += y;
+    sz += z;
+    xx += x * x;
+    xy += x * y;
+    xz += x * z;
+    yy += y * y;
+    yz += y * z;
+    zz += z * z;
     n += 1;
   };
   for (int k : members) {
@@ -283,6 +301,7 @@ bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members
       add(c.x(), c.y(), c.z());
     }
   }
+  // clang-format off: the covariance row by row
   if (n < 3) return false;
   const Eigen::Vector3d mean(sx / n, sy / n, sz / n);
   Eigen::Matrix3d cov;
@@ -292,6 +311,7 @@ bool fit_plane(const std::vector<Block>& blocks, const std::vector<int>& members
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(cov);
   if (es.info() != Eigen::Success) return false;
   Eigen::Vector3d nn = es.eigenvectors().col(0).normalized();
+  // clang-format on
   if (!nn.allFinite()) return false;
   if (nn.dot(normal) < 0) nn = -nn;
   // The barycentre of the block centres is the plane's point (plane_t.point).
@@ -377,7 +397,9 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
   std::vector<double> cx(members.size()), cy(members.size()), cz(members.size());
   for (size_t q = 0; q < members.size(); ++q) {
     centre_of[q] = blocks[members[q]].centre();
-    cx[q] = centre_of[q].x(); cy[q] = centre_of[q].y(); cz[q] = centre_of[q].z();
+    cx[q] = centre_of[q].x();
+    cy[q] = centre_of[q].y();
+    cz[q] = centre_of[q].z();
   }
   auto within = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& n, std::vector<int>* out) {
     int count = 0;
@@ -407,7 +429,11 @@ void refit_trimmed(const std::vector<Block>& blocks, const std::vector<Eigen::Ve
     if (std::fabs(n.dot(normal)) < 0.98) continue;  // far from the surface's attitude
     if (n.dot(normal) < 0) n = -n;
     int count = within(a, n, nullptr);
-    if (count > best) { best = count; best_p = a; best_n = n; }
+    if (count > best) {
+      best = count;
+      best_p = a;
+      best_n = n;
+    }
   }
   std::vector<int> core;
   within(best_p, best_n, &core);
@@ -442,7 +468,10 @@ std::vector<int> largest_component(const std::vector<Block>& blocks, const std::
       stack.pop_back();
       current.push_back(a);
       index.for_each_near(sub[a].i, sub[a].j, gap, [&](int b, int, int) {
-        if (comp[b] < 0) { comp[b] = ncomp; stack.push_back(b); }
+        if (comp[b] < 0) {
+          comp[b] = ncomp;
+          stack.push_back(b);
+        }
       });
     }
     ++ncomp;
@@ -474,31 +503,41 @@ void fill_extent(const std::vector<Block>& blocks, Plane& plane) {
     Eigen::Vector3d pts[2] = {{b.x, b.y, b.z - b.height}, {b.x, b.y, b.z}};
     for (const auto& p : pts) {
       Eigen::Vector3d d = p - plane.point;
-      min_u = std::min(min_u, d.dot(u)); max_u = std::max(max_u, d.dot(u));
-      min_v = std::min(min_v, d.dot(v)); max_v = std::max(max_v, d.dot(v));
+      min_u = std::min(min_u, d.dot(u));
+      max_u = std::max(max_u, d.dot(u));
+      min_v = std::min(min_v, d.dot(v));
+      max_v = std::max(max_v, d.dot(v));
     }
     double dist = n.dot(b.centre() - plane.point);
     sq += dist * dist;
   }
-  plane.min_u = min_u; plane.max_u = max_u; plane.min_v = min_v; plane.max_v = max_v;
+  plane.min_u = min_u;
+  plane.max_u = max_u;
+  plane.min_v = min_v;
+  plane.max_v = max_v;
   plane.rms_m = plane.inliers.empty() ? 0 : std::sqrt(sq / double(plane.inliers.size()));
 }
 
 bool valid_block(const Block& b) {
-  return std::isfinite(b.x) && std::isfinite(b.y) && std::isfinite(b.z) && std::isfinite(b.height) &&
-         b.height >= 0;
+  return std::isfinite(b.x) && std::isfinite(b.y) && std::isfinite(b.z) && std::isfinite(b.height) && b.height >= 0;
 }
 
 }  // namespace
 
 const char* label_name(Label label) {
   switch (label) {
-    case Label::kFloor: return "floor";
-    case Label::kCeiling: return "ceiling";
-    case Label::kWall: return "wall";
-    case Label::kTable: return "table";
-    case Label::kRamp: return "ramp";
-    default: return "other";
+    case Label::kFloor:
+      return "floor";
+    case Label::kCeiling:
+      return "ceiling";
+    case Label::kWall:
+      return "wall";
+    case Label::kTable:
+      return "table";
+    case Label::kRamp:
+      return "ramp";
+    default:
+      return "other";
   }
 }
 
@@ -527,8 +566,7 @@ PlaneResult detect_planes(const std::vector<Block>& blocks, const PlaneOptions& 
   return r;
 }
 
-PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
-                                       const std::vector<Eigen::Vector3d>& normals,
+PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks, const std::vector<Eigen::Vector3d>& normals,
                                        const PlaneOptions& opt) {
   auto t0 = Clock::now();
   PlaneResult result;
@@ -581,7 +619,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   auto rebuild = [&]() {
     size_t kept = 0;
     for (int k : open) {
-      if (assigned[k]) { pools[blocks[k].vertical ? 1 : 0].remove(k); continue; }
+      if (assigned[k]) {
+        pools[blocks[k].vertical ? 1 : 0].remove(k);
+        continue;
+      }
       open[kept++] = k;
     }
     open.resize(kept);
@@ -626,7 +667,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
       }
     });
     near.resize(count);
-    if (near.size() < 2) { lonely[size_t(b0)] = 1; return false; }
+    if (near.size() < 2) {
+      lonely[size_t(b0)] = 1;
+      return false;
+    }
     size_t s1 = uniform(near.size());
     size_t s2 = uniform(near.size() - 1);
     if (s2 >= s1) ++s2;
@@ -643,7 +687,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     // Through the sensor: a scan line's fan, or the streaks range noise draws along the beams
     // (the blocks of a far, grazed surface: the corridor's landing).  Never a surface; refused
     // before it can win and retire the surface's blocks with it.
-    if (passes_sensor(c.point, c.normal)) { ++result.fan_candidates; return false; }
+    if (passes_sensor(c.point, c.normal)) {
+      ++result.fan_candidates;
+      return false;
+    }
     pools[c.vertical ? 1 : 0].score(c.point, c.normal, eps, cos_max, nullptr, c.count, c.similar);
     ++result.candidates;
     live.push_back(std::move(c));
@@ -654,7 +701,12 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     // Draw a batch of candidates (the thesis' t per round).
     int made = 0;
     for (int attempt = 0; made < opt.batch && attempt < 20 * opt.batch; ++attempt) {
-      if (draw()) { ++made; fruitless_draws = 0; } else { ++fruitless_draws; }
+      if (draw()) {
+        ++made;
+        fruitless_draws = 0;
+      } else {
+        ++fruitless_draws;
+      }
     }
     if (made == 0 && fruitless_draws > 2000) break;  // nothing left that can make a plane
     if (live.empty()) continue;
@@ -679,7 +731,12 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
       if (fit_plane(blocks, near, p, nn)) {
         int64_t count = 0, similar = 0;
         pools[c.vertical ? 1 : 0].score(p, nn, eps, cos_max, nullptr, count, similar);
-        if (count > c.count && !passes_sensor(p, nn)) { c.point = p; c.normal = nn; c.count = count; c.similar = similar; }
+        if (count > c.count && !passes_sensor(p, nn)) {
+          c.point = p;
+          c.normal = nn;
+          c.count = count;
+          c.similar = similar;
+        }
       }
       best = best_of();
     }
@@ -761,25 +818,27 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     const double reach_angle = opt.max_angle_rad + std::acos(std::min(1.0, cone_cos)) + 1e-6;
     const double cos_reach = reach_angle >= M_PI / 2 ? -1.0 : std::cos(reach_angle);
     const Eigen::Vector3d box_mid = 0.5 * (box_lo + box_hi), box_half = 0.5 * (box_hi - box_lo);
-    live.erase(std::remove_if(live.begin(), live.end(), [&](Candidate& o) {
-                 if (o.vertical != result.planes.back().vertical_blocks) return false;
-                 if (std::fabs(o.normal.dot(axis)) < cos_reach) return false;
-                 const bool may_share = std::fabs(o.normal.dot(box_mid - o.point)) <=
-                                        eps + 1e-9 + o.normal.cwiseAbs().dot(box_half);
-                 int64_t similar_taken = 0;
-                 if (!may_share) {
-                   for (int k : taken) similar_taken += std::fabs(o.normal.dot(normals[k])) >= cos_max;
-                   o.similar -= similar_taken;
-                   return false;
-                 }
-                 for (int k : taken) {
-                   if (std::fabs(o.normal.dot(normals[k])) < cos_max) continue;
-                   if (std::fabs(o.normal.dot(centres[k] - o.point)) <= eps) return true;
-                   ++similar_taken;
-                 }
-                 o.similar -= similar_taken;
-                 return false;
-               }), live.end());
+    live.erase(std::remove_if(live.begin(), live.end(),
+                              [&](Candidate& o) {
+                                if (o.vertical != result.planes.back().vertical_blocks) return false;
+                                if (std::fabs(o.normal.dot(axis)) < cos_reach) return false;
+                                const bool may_share = std::fabs(o.normal.dot(box_mid - o.point)) <=
+                                                       eps + 1e-9 + o.normal.cwiseAbs().dot(box_half);
+                                int64_t similar_taken = 0;
+                                if (!may_share) {
+                                  for (int k : taken) similar_taken += std::fabs(o.normal.dot(normals[k])) >= cos_max;
+                                  o.similar -= similar_taken;
+                                  return false;
+                                }
+                                for (int k : taken) {
+                                  if (std::fabs(o.normal.dot(normals[k])) < cos_max) continue;
+                                  if (std::fabs(o.normal.dot(centres[k] - o.point)) <= eps) return true;
+                                  ++similar_taken;
+                                }
+                                o.similar -= similar_taken;
+                                return false;
+                              }),
+               live.end());
     rebuild();
   }
 
@@ -795,7 +854,8 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
     for (int k : b.inliers) {
       bool hit = false;
       for (int dj = -2; dj <= 2 && !hit; ++dj)
-        for (int di = -2; di <= 2 && !hit; ++di) hit = cell_set.contains(int64_t(blocks[k].i) + di, int64_t(blocks[k].j) + dj);
+        for (int di = -2; di <= 2 && !hit; ++di)
+          hit = cell_set.contains(int64_t(blocks[k].i) + di, int64_t(blocks[k].j) + dj);
       near_count += hit;
     }
     cell_set.clear();
@@ -812,7 +872,8 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         Plane& pa = result.planes[a];
         Plane& pb = result.planes[b];
         if (std::fabs(pa.normal.dot(pb.normal)) < cos_merge) continue;
-        const double dab = std::fabs(pa.normal.dot(pb.point - pa.point)), dba = std::fabs(pb.normal.dot(pa.point - pb.point));
+        const double dab = std::fabs(pa.normal.dot(pb.point - pa.point)),
+                     dba = std::fabs(pb.normal.dot(pa.point - pb.point));
         const bool coplanar = dab <= eps / 2 && dba <= eps / 2;
         const bool layer = dab <= opt.merge_distance_m && dba <= opt.merge_distance_m && side_by_side(pa, pb);
         if (!coplanar && !layer) continue;
@@ -820,7 +881,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
         std::sort(pa.inliers.begin(), pa.inliers.end());
         if (pb.inliers.size() > pa.inliers.size() / 2 && !pb.vertical_blocks) pa.vertical_blocks = false;
         Eigen::Vector3d p = pa.point, nn = pa.normal;
-        if (fit_plane(blocks, pa.inliers, p, nn)) { pa.point = p; pa.normal = nn; }
+        if (fit_plane(blocks, pa.inliers, p, nn)) {
+          pa.point = p;
+          pa.normal = nn;
+        }
         result.planes.erase(result.planes.begin() + long(b));
         merged_into[a] = 1;
         merged_into.erase(merged_into.begin() + long(b));
@@ -828,10 +892,15 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
       }
   }
   for (size_t k = 0; k < result.planes.size(); ++k)
-    if (merged_into[k]) refit_trimmed(blocks, normals, result.planes[k].inliers, result.planes[k].point, result.planes[k].normal, cell_set);
+    if (merged_into[k])
+      refit_trimmed(blocks, normals, result.planes[k].inliers, result.planes[k].point, result.planes[k].normal,
+                    cell_set);
   // A merged plane may have become a fan; its blocks go back to the leftovers.
   for (size_t k = 0; k < result.planes.size();) {
-    if (!through_sensor(result.planes[k])) { ++k; continue; }
+    if (!through_sensor(result.planes[k])) {
+      ++k;
+      continue;
+    }
     for (int b : result.planes[k].inliers) assigned[b] = 0;
     ++result.fans_refused;
     result.planes.erase(result.planes.begin() + long(k));
@@ -843,7 +912,10 @@ PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
   Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
   int nvalid = 0;
   for (int k = 0; k < n; ++k)
-    if (valid_block(blocks[k])) { centroid += centres[k]; ++nvalid; }
+    if (valid_block(blocks[k])) {
+      centroid += centres[k];
+      ++nvalid;
+    }
   if (nvalid) centroid /= nvalid;
   for (Plane& p : result.planes) {
     Eigen::Vector3d target = centroid;
@@ -866,8 +938,7 @@ void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
   int floor = -1;
   for (size_t k = 0; k < planes.size(); ++k) {
     const Plane& p = planes[k];
-    if (!horizontal(p) || std::fabs(p.point.z()) > opt.floor_max_abs_z_m || p.point.z() > opt.sensor_height_m)
-      continue;
+    if (!horizontal(p) || std::fabs(p.point.z()) > opt.floor_max_abs_z_m || p.point.z() > opt.sensor_height_m) continue;
     if (floor < 0 || p.inliers.size() > planes[floor].inliers.size()) floor = int(k);
   }
   if (floor < 0)
@@ -896,8 +967,10 @@ void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
     if (horizontal(p)) {
       if (int(k) == ceiling || (p.point.z() > opt.sensor_height_m && p.point.z() >= ceiling_z - kStep))
         p.label = Label::kCeiling;
-      else if (floor >= 0 && p.point.z() <= floor_z + kStep) p.label = Label::kFloor;
-      else p.label = Label::kTable;
+      else if (floor >= 0 && p.point.z() <= floor_z + kStep)
+        p.label = Label::kFloor;
+      else
+        p.label = Label::kTable;
     } else if (std::fabs(p.normal.z()) <= sin_l) {
       p.label = Label::kWall;
     } else {

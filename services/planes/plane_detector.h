@@ -4,12 +4,11 @@
 //   PlaneOptions opt;                       // filled from planes.toml by the process
 //   PlaneResult r = detect_planes(blocks, opt);
 #pragma once
+#include <Eigen/Core>
 #include <cmath>
 #include <cstdint>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace tiltmap::planes {
 
@@ -31,20 +30,20 @@ const char* label_name(Label label);
 // docs/design.md §7 parameters in SI units (the TOML holds degrees and mm; the process converts).
 struct PlaneOptions {
   double max_angle_rad = 15.0 * 3.14159265358979323846 / 180.0;  // max_angle (deg)
-  double epsilon_m = 0.030;                                       // epsilon (mm)
-  double probability = 0.99;                                      // probability
-  int radius_cells = 3;                                           // radius (cells)
-  double cell_size_m = 0.05;                                      // cell_size (mm)
-  int min_inliers = 50;          // τ: the smallest plane worth extracting (blocks)
-  int batch = 8;                 // candidates drawn between acceptance tests (the thesis' t)
-  int64_t max_candidates = 50000;  // safety cap on candidates per snapshot
+  double epsilon_m = 0.030;                                      // epsilon (mm)
+  double probability = 0.99;                                     // probability
+  int radius_cells = 3;                                          // radius (cells)
+  double cell_size_m = 0.05;                                     // cell_size (mm)
+  int min_inliers = 50;                                          // τ: the smallest plane worth extracting (blocks)
+  int batch = 8;                    // candidates drawn between acceptance tests (the thesis' t)
+  int64_t max_candidates = 50000;   // safety cap on candidates per snapshot
   bool similar_normal_test = true;  // false: the original test against every remaining block
   bool split_components = false;    // keep only the largest connected piece of each plane
-  double merge_distance_m = 0.10;  // parallel planes this close whose blocks lie side by side merge
+  double merge_distance_m = 0.10;   // parallel planes this close whose blocks lie side by side merge
   // Where the sensor was (world, m; NaN = unknown).  No surface passes through the sensor, but
   // the hits of one scan line do (a fan): a plane within fan_distance of it is refused.
   double sensor_x_m = NAN, sensor_y_m = NAN;
-  double fan_distance_m = 0.16;     // from the tilt axis: a scan plane passes 0.1 m from it (docs/design.md §4)
+  double fan_distance_m = 0.16;  // from the tilt axis: a scan plane passes 0.1 m from it (docs/design.md §4)
   uint64_t seed = 1;
   // Labels: the sensor height (robot_laser_height), how close to z = 0 the floor must be, how far
   // from horizontal / vertical a plane may be to count as such, the smallest ceiling.
@@ -60,9 +59,9 @@ struct PlaneOptions {
 
 struct Plane {
   int id = 0;
-  Eigen::Vector3d point = Eigen::Vector3d::Zero();   // inliers' barycentre
-  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ(); // unit, oriented toward the sensor
-  std::vector<int> inliers;                          // indices into the block list
+  Eigen::Vector3d point = Eigen::Vector3d::Zero();    // inliers' barycentre
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();  // unit, oriented toward the sensor
+  std::vector<int> inliers;                           // indices into the block list
   double rms_m = 0;
   Label label = Label::kOther;
   // Extent: the inliers' bounding rectangle in the plane along axis_u, axis_v from point.
@@ -73,12 +72,12 @@ struct Plane {
 
 struct PlaneResult {
   std::vector<Plane> planes;
-  std::vector<int> leftover;           // blocks in no plane
+  std::vector<int> leftover;             // blocks in no plane
   std::vector<Eigen::Vector3d> normals;  // per block (unit; zero when it had too few neighbours)
-  int64_t candidates = 0;              // candidates generated
-  int64_t draws = 0;                   // random first blocks drawn (some give no candidate)
-  int64_t fans_refused = 0;            // accepted candidates refused as a scan line's fan
-  int64_t fan_candidates = 0;          // candidates refused as soon as drawn (through the sensor)
+  int64_t candidates = 0;                // candidates generated
+  int64_t draws = 0;                     // random first blocks drawn (some give no candidate)
+  int64_t fans_refused = 0;              // accepted candidates refused as a scan line's fan
+  int64_t fan_candidates = 0;            // candidates refused as soon as drawn (through the sensor)
   double normals_ms = 0, ransac_ms = 0;  // informative only (never part of the output messages)
 };
 
@@ -93,8 +92,7 @@ std::vector<Eigen::Vector3d> block_normals(const std::vector<Block>& blocks, con
 PlaneResult detect_planes(const std::vector<Block>& blocks, const PlaneOptions& opt);
 
 // Same, with normals given (e.g. to compare methods on one set of normals).
-PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks,
-                                       const std::vector<Eigen::Vector3d>& normals,
+PlaneResult detect_planes_with_normals(const std::vector<Block>& blocks, const std::vector<Eigen::Vector3d>& normals,
                                        const PlaneOptions& opt);
 
 // Labels every plane (floor, ceiling, wall, table, other) from its attitude and height.

@@ -1,15 +1,15 @@
 // Plane extraction on synthetic MLS block sets with known planes (orthogonal, oblique, noisy,
 // with outliers), the corner of the thesis' figure 7.8, and the two acceptance tests.
+#include "plane_detector.h"
+
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <functional>
 #include <map>
 #include <random>
 #include <sstream>
-
-#include <gtest/gtest.h>
-
-#include "plane_detector.h"
 
 namespace tp = tiltmap::planes;
 using Eigen::Vector3d;
@@ -33,7 +33,8 @@ void add_patches(BlockSet& s, int id, double x0, double x1, double y0, double y1
   for (int i = cell_of(x0 + 1e-9); i <= cell_of(x1 - 1e-9); ++i)
     for (int j = cell_of(y0 + 1e-9); j <= cell_of(y1 - 1e-9); ++j) {
       tp::Block b;
-      b.i = i; b.j = j;
+      b.i = i;
+      b.j = j;
       b.x = float((i + 0.5) * kCell + 0.005 * g(rng));
       b.y = float((j + 0.5) * kCell + 0.005 * g(rng));
       b.z = float(z(b.x, b.y) + noise * g(rng));
@@ -43,8 +44,8 @@ void add_patches(BlockSet& s, int id, double x0, double x1, double y0, double y1
 }
 
 // A vertical wall from (ax, ay) to (bx, by), z in [z0, z1]: one vertical block per cell it crosses.
-void add_wall(BlockSet& s, int id, double ax, double ay, double bx, double by, double z0, double z1,
-              double noise, std::mt19937_64& rng) {
+void add_wall(BlockSet& s, int id, double ax, double ay, double bx, double by, double z0, double z1, double noise,
+              std::mt19937_64& rng) {
   std::normal_distribution<double> g(0, 1);
   double len = std::hypot(bx - ax, by - ay);
   std::map<std::pair<int, int>, std::pair<Vector3d, int>> cells;
@@ -58,9 +59,11 @@ void add_wall(BlockSet& s, int id, double ax, double ay, double bx, double by, d
   Vector3d n(-(by - ay) / len, (bx - ax) / len, 0);
   for (auto& [ij, acc] : cells) {
     tp::Block b;
-    b.i = ij.first; b.j = ij.second;
+    b.i = ij.first;
+    b.j = ij.second;
     Vector3d m = acc.first / acc.second + n * noise * g(rng);
-    b.x = float(m.x()); b.y = float(m.y());
+    b.x = float(m.x());
+    b.y = float(m.y());
     b.z = float(z1 + 0.3 * noise * g(rng));
     b.height = float(z1 - z0);
     b.vertical = true;
@@ -73,9 +76,15 @@ void add_outliers(BlockSet& s, int count, std::mt19937_64& rng) {
   std::uniform_real_distribution<double> u(0.2, 3.8), h(0.1, 2.0);
   for (int k = 0; k < count; ++k) {
     tp::Block b;
-    b.x = float(u(rng)); b.y = float(u(rng)); b.z = float(h(rng));
-    b.i = cell_of(b.x); b.j = cell_of(b.y);
-    if (k % 2) { b.vertical = true; b.height = float(0.05 + 0.2 * u(rng) / 4); }
+    b.x = float(u(rng));
+    b.y = float(u(rng));
+    b.z = float(h(rng));
+    b.i = cell_of(b.x);
+    b.j = cell_of(b.y);
+    if (k % 2) {
+      b.vertical = true;
+      b.height = float(0.05 + 0.2 * u(rng) / 4);
+    }
     s.blocks.push_back(b);
     s.truth.push_back(-1);
   }
@@ -98,7 +107,8 @@ double offset_err(const tp::Plane& p, const TruePlane& t) {
 // plane matches a true one.
 void expect_planes(const tp::PlaneResult& r, const std::vector<TruePlane>& truth, const BlockSet& s) {
   std::vector<int> blocks_of(truth.size(), 0);
-  for (int t : s.truth) if (t >= 0) ++blocks_of[t];
+  for (int t : s.truth)
+    if (t >= 0) ++blocks_of[t];
   std::ostringstream found;
   for (const auto& p : r.planes)
     found << "  plane " << p.id << " n=" << p.normal.transpose() << " d=" << p.normal.dot(p.point) << " blocks "
@@ -116,8 +126,8 @@ void expect_planes(const tp::PlaneResult& r, const std::vector<TruePlane>& truth
     bool matches = false;
     for (const auto& t : truth)
       if (angle_deg(p.normal, t.normal) <= 2.0 && offset_err(p, t) <= 0.02) matches = true;
-    EXPECT_TRUE(matches) << "false plane " << p.id << " n=" << p.normal.transpose() << " at "
-                         << p.point.transpose() << " with " << p.inliers.size() << " blocks";
+    EXPECT_TRUE(matches) << "false plane " << p.id << " n=" << p.normal.transpose() << " at " << p.point.transpose()
+                         << " with " << p.inliers.size() << " blocks";
   }
 }
 
@@ -132,8 +142,11 @@ BlockSet room(double noise, int outliers, uint64_t seed, std::vector<TruePlane>&
   add_patches(s, 3, 2.0, 3.2, 2.0, 2.8, flat(0.75), noise, rng);
   add_patches(s, 4, 0.05, 3.95, 0.05, 3.95, flat(2.5), noise, rng);
   add_outliers(s, outliers, rng);
-  truth = {{Vector3d::UnitZ(), 0.0}, {Vector3d::UnitY(), 0.0}, {Vector3d::UnitX(), 0.0},
-           {Vector3d::UnitZ(), 0.75}, {Vector3d::UnitZ(), 2.5}};
+  truth = {{Vector3d::UnitZ(), 0.0},
+           {Vector3d::UnitY(), 0.0},
+           {Vector3d::UnitX(), 0.0},
+           {Vector3d::UnitZ(), 0.75},
+           {Vector3d::UnitZ(), 2.5}};
   return s;
 }
 
@@ -294,11 +307,25 @@ TEST(DetectPlanes, LabelsFloorWallsTableCeiling) {
   int floors = 0, walls = 0, tables = 0, ceilings = 0;
   for (const auto& p : r.planes) {
     switch (p.label) {
-      case tp::Label::kFloor: ++floors; EXPECT_NEAR(p.point.z(), 0.0, 0.01); EXPECT_GT(p.normal.z(), 0.99); break;
-      case tp::Label::kWall: ++walls; break;
-      case tp::Label::kTable: ++tables; EXPECT_NEAR(p.point.z(), 0.75, 0.01); break;
-      case tp::Label::kCeiling: ++ceilings; EXPECT_NEAR(p.point.z(), 2.5, 0.01); EXPECT_LT(p.normal.z(), -0.99); break;
-      default: ADD_FAILURE() << "plane " << p.id << " labelled other";
+      case tp::Label::kFloor:
+        ++floors;
+        EXPECT_NEAR(p.point.z(), 0.0, 0.01);
+        EXPECT_GT(p.normal.z(), 0.99);
+        break;
+      case tp::Label::kWall:
+        ++walls;
+        break;
+      case tp::Label::kTable:
+        ++tables;
+        EXPECT_NEAR(p.point.z(), 0.75, 0.01);
+        break;
+      case tp::Label::kCeiling:
+        ++ceilings;
+        EXPECT_NEAR(p.point.z(), 2.5, 0.01);
+        EXPECT_LT(p.normal.z(), -0.99);
+        break;
+      default:
+        ADD_FAILURE() << "plane " << p.id << " labelled other";
     }
   }
   EXPECT_EQ(floors, 1);
@@ -380,8 +407,8 @@ TEST(LabelPlanes, TheCeilingIsTheBestSupportedPlaneAboveTheSensor) {
     p.max_u = p.max_v = side / 2;
     return p;
   };
-  std::vector<tp::Plane> planes = {horizontal(2.44, 5651, 8.0), horizontal(2.50, 368, 1.5),
-                                   horizontal(0.85, 300, 1.2), horizontal(0.0, 9000, 9.0)};
+  std::vector<tp::Plane> planes = {horizontal(2.44, 5651, 8.0), horizontal(2.50, 368, 1.5), horizontal(0.85, 300, 1.2),
+                                   horizontal(0.0, 9000, 9.0)};
   planes[3].normal = Eigen::Vector3d(0, 0, 1);
   tp::PlaneOptions opt;
   opt.sensor_height_m = 0.6;
@@ -409,13 +436,13 @@ TEST(LabelPlanes, ARampStartsAtTheFloor) {
   };
   const double a = 8 * M_PI / 180, half = 1.0;
   std::vector<tp::Plane> planes = {
-      sloped(0, {0, 0, 0}, 4.0),                                                    // the floor
-      sloped(8, {2 + half * std::cos(a), 0, half * std::sin(a)}, half),             // ramp from the floor
-      sloped(8, {2 + 3 * half * std::cos(a), 0, 3 * half * std::sin(a)}, half),     // its second piece
-      sloped(12, {0, 3, 0.75}, 0.4),                                                // a desk's tilted top
-      sloped(2, {0, -3, 0.01}, 1.0),                                                // a floor 2° off
+      sloped(0, {0, 0, 0}, 4.0),                                                      // the floor
+      sloped(8, {2 + half * std::cos(a), 0, half * std::sin(a)}, half),               // ramp from the floor
+      sloped(8, {2 + 3 * half * std::cos(a), 0, 3 * half * std::sin(a)}, half),       // its second piece
+      sloped(12, {0, 3, 0.75}, 0.4),                                                  // a desk's tilted top
+      sloped(2, {0, -3, 0.01}, 1.0),                                                  // a floor 2° off
       sloped(0, {2 + 4 * half * std::cos(a) + 0.6, 0, 4 * half * std::sin(a)}, 0.6),  // the platform
-      sloped(0, {-2, 3, 0.75}, 0.5),                                                // a table top
+      sloped(0, {-2, 3, 0.75}, 0.5),                                                  // a table top
   };
   tp::PlaneOptions opt;
   opt.sensor_height_m = 1.0;

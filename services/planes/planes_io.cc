@@ -4,9 +4,8 @@
 #include <cstdio>
 #include <fstream>
 #include <iterator>
-#include <sstream>
-
 #include <lcm/lcm-cpp.hpp>
+#include <sstream>
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 
 #include "checkpoint.h"
@@ -76,7 +75,8 @@ tiltmap_lcm::mls_block_list_t read_csv(const std::string& path, double cell_size
       throw InputError(path + ": row " + std::to_string(row) + " has a bad number");
     }
     bool vertical = f[ck] == "v" || f[ck] == "1";
-    const int8_t kind = vertical ? int8_t(+tiltmap_lcm::mls_block_list_t::VERTICAL) : int8_t(+tiltmap_lcm::mls_block_list_t::HORIZONTAL);
+    const int8_t kind = vertical ? int8_t(+tiltmap_lcm::mls_block_list_t::VERTICAL)
+                                 : int8_t(+tiltmap_lcm::mls_block_list_t::HORIZONTAL);
     body.kind.push_back(kind);
     body.flags.push_back(0);
   }
@@ -125,12 +125,14 @@ PlaneOptions options_from_config(const Config& c) {
   if (!(o.ramp_min_slope_rad > 0 && o.ramp_min_slope_rad < o.ramp_max_slope_rad &&
         o.ramp_max_slope_rad < 90 * kDeg - o.label_angle_rad))
     throw ConfigError("planes.ramp_min_slope and ramp_max_slope must satisfy 0 < min < max < 90 - label_angle (deg)");
-  if (!(o.max_angle_rad > 0 && o.max_angle_rad < 90 * kDeg)) throw ConfigError("planes.max_angle must be in (0, 90) deg");
+  if (!(o.max_angle_rad > 0 && o.max_angle_rad < 90 * kDeg))
+    throw ConfigError("planes.max_angle must be in (0, 90) deg");
   if (!(o.epsilon_m > 0)) throw ConfigError("planes.epsilon must be positive");
   if (!(o.probability > 0 && o.probability < 1)) throw ConfigError("planes.probability must be in (0, 1)");
   if (o.radius_cells < 1 || o.radius_cells > 50) throw ConfigError("planes.radius must be 1..50 cells");
   if (!(o.cell_size_m > 0)) throw ConfigError("planes.cell_size must be positive");
-  if (o.min_inliers < 3 || o.batch < 1 || o.max_candidates < 1) throw ConfigError("planes: min_inliers >= 3, batch >= 1, max_candidates >= 1");
+  if (o.min_inliers < 3 || o.batch < 1 || o.max_candidates < 1)
+    throw ConfigError("planes: min_inliers >= 3, batch >= 1, max_candidates >= 1");
   return o;
 }
 
@@ -150,8 +152,8 @@ std::vector<Block> blocks_from_list(const tiltmap_lcm::mls_block_list_t& body, i
     b.z = body.z[k];
     b.height = body.height[k];
     b.vertical = body.kind[k] == tiltmap_lcm::mls_block_list_t::VERTICAL || b.height > 0;
-    if (!(std::isfinite(b.x) && std::isfinite(b.y) && std::isfinite(b.z) && std::isfinite(b.height) &&
-          b.height >= 0 && std::fabs(b.x) < 1e5 && std::fabs(b.y) < 1e5 && std::fabs(b.z) < 1e5 && b.height < 1e5)) {
+    if (!(std::isfinite(b.x) && std::isfinite(b.y) && std::isfinite(b.z) && std::isfinite(b.height) && b.height >= 0 &&
+          std::fabs(b.x) < 1e5 && std::fabs(b.y) < 1e5 && std::fabs(b.z) < 1e5 && b.height < 1e5)) {
       b.x = b.y = b.z = NAN;  // never sampled, never an inlier
       b.height = 0;
       ++nbad;
@@ -268,10 +270,10 @@ std::string planes_json(const tiltmap_lcm::plane_list_t& m) {
     o << (k ? ",\n " : "\n ") << "{\"id\": " << p.id << ", \"point\": " << vec3(p.point)
       << ", \"normal\": " << vec3(p.normal) << ", \"inliers\": [";
     for (size_t q = 0; q < p.inlier_block.size(); ++q) o << (q ? ", " : "") << p.inlier_block[q];
-    o << "], \"rms\": " << num(p.rms_m) << ", \"label\": \""
-      << label_name(Label(p.label)) << "\", \"extent\": {\"axis_u\": " << vec3(p.axis_u)
-      << ", \"axis_v\": " << vec3(p.axis_v) << ", \"min_u\": " << num(p.min_u) << ", \"max_u\": " << num(p.max_u)
-      << ", \"min_v\": " << num(p.min_v) << ", \"max_v\": " << num(p.max_v) << ", \"corners\": [";
+    o << "], \"rms\": " << num(p.rms_m) << ", \"label\": \"" << label_name(Label(p.label))
+      << "\", \"extent\": {\"axis_u\": " << vec3(p.axis_u) << ", \"axis_v\": " << vec3(p.axis_v)
+      << ", \"min_u\": " << num(p.min_u) << ", \"max_u\": " << num(p.max_u) << ", \"min_v\": " << num(p.min_v)
+      << ", \"max_v\": " << num(p.max_v) << ", \"corners\": [";
     const double us[4] = {p.min_u, p.max_u, p.max_u, p.min_u}, vs[4] = {p.min_v, p.min_v, p.max_v, p.max_v};
     for (int c = 0; c < 4; ++c) {
       double q[3];

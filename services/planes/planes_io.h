@@ -4,10 +4,9 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
-#include <vector>
-
 #include <tiltmap_lcm/mls_block_list_t.hpp>
 #include <tiltmap_lcm/plane_list_t.hpp>
+#include <vector>
 
 #include "plane_detector.h"
 #include "tiltmap/config.h"

@@ -1,9 +1,9 @@
-#include <cstdio>
-#include <fstream>
+#include "planes_io.h"
 
 #include <gtest/gtest.h>
 
-#include "planes_io.h"
+#include <cstdio>
+#include <fstream>
 
 namespace tp = tiltmap::planes;
 
@@ -16,7 +16,10 @@ TEST(PlanesIo, JsonHasTheDesignKeys) {
   p.inliers = {3, 4, 7};
   p.rms_m = 0.002;
   p.label = tp::Label::kFloor;
-  p.min_u = -1; p.max_u = 1; p.min_v = -2; p.max_v = 2;
+  p.min_u = -1;
+  p.max_u = 1;
+  p.min_v = -2;
+  p.max_v = 2;
   r.planes.push_back(p);
   r.leftover = {0, 1, 2};
   auto m = tp::to_plane_list(r, 8);

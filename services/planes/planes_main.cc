@@ -13,7 +13,6 @@
 #include <mutex>
 #include <optional>
 #include <thread>
-
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 #include <tiltmap_lcm/plane_list_t.hpp>
 #include <tiltmap_lcm/pose2d_t.hpp>
@@ -110,19 +109,22 @@ class PlaneWorker {
     try {
       body = tiltmap::decode_snapshot(snap);
     } catch (const std::exception& e) {
-      o.rejects.emplace_back("rejected_snapshot", std::string("snapshot seq ") + std::to_string(snap.seq) + ": " + e.what());
+      o.rejects.emplace_back("rejected_snapshot",
+                             std::string("snapshot seq ") + std::to_string(snap.seq) + ": " + e.what());
       return o;
     }
     std::vector<tp::Block> blocks;
     try {
       blocks = tp::blocks_from_list(body, &o.bad_blocks);
     } catch (const std::exception& e) {
-      o.rejects.emplace_back("rejected_snapshot", std::string("snapshot seq ") + std::to_string(snap.seq) + ": " + e.what());
+      o.rejects.emplace_back("rejected_snapshot",
+                             std::string("snapshot seq ") + std::to_string(snap.seq) + ": " + e.what());
       return o;
     }
     if (o.bad_blocks > 0)
       o.rejects.emplace_back("rejected_blocks_nan", "snapshot seq " + std::to_string(snap.seq) + ": " +
-                                                        std::to_string(o.bad_blocks) + " blocks with NaN/absurd values ignored");
+                                                        std::to_string(o.bad_blocks) +
+                                                        " blocks with NaN/absurd values ignored");
     tp::PlaneOptions opt = options_now_;
     opt.cell_size_m = body.cell_size_m;  // the map's own grid
     tp::PlaneResult r = tp::detect_planes(blocks, opt);
@@ -160,7 +162,8 @@ class SnapshotHandler {
       return;
     }
     worker_.set_sensor_xy(p->x, p->y);
-    tiltmap::log_once("pose_in", "sensor position from ROBOT_POSE: " + std::to_string(p->x) + ", " + std::to_string(p->y));
+    tiltmap::log_once("pose_in",
+                      "sensor position from ROBOT_POSE: " + std::to_string(p->x) + ", " + std::to_string(p->y));
   }
 
  private:
@@ -201,7 +204,9 @@ int run_offline(const tiltmap::Config& config, const tp::PlaneOptions& options) 
     m.encode(buf.data(), 0, int(buf.size()));
     std::ofstream(lcm_out, std::ios::binary).write(reinterpret_cast<const char*>(buf.data()), long(buf.size()));
   }
-  std::fprintf(stderr, "tiltmap-planes: %s (%s): %d blocks (%lld unusable), %d planes, %d left over, %lld candidates, %.1f ms (normals %.1f)\n",
+  std::fprintf(stderr,
+               "tiltmap-planes: %s (%s): %d blocks (%lld unusable), %d planes, %d left over, %lld candidates, %.1f ms "
+               "(normals %.1f)\n",
                in.c_str(), input.source.c_str(), input.body.nblocks, static_cast<long long>(bad), m.nplanes,
                m.nleftover, static_cast<long long>(m.candidates), r.normals_ms + r.ransac_ms, r.normals_ms);
   for (const auto& p : m.planes)
@@ -217,7 +222,8 @@ int run_offline(const tiltmap::Config& config, const tp::PlaneOptions& options) 
 int main(int argc, char** argv) {
   try {
     tiltmap::Config config = tiltmap::Config::from_args(argc, argv);
-    config.add_usage(config.program() + " [--config FILE] [--set KEY=VALUE]... --offline FILE [--out planes.json] "
+    config.add_usage(config.program() +
+                     " [--config FILE] [--set KEY=VALUE]... --offline FILE [--out planes.json] "
                      "[--out_lcm FILE] [--snapshot_index N]   (offline: the planes of one saved map; takes the "
                      "service's file, with no unknown-key check)");
     tp::PlaneOptions options = tp::options_from_config(config);
@@ -234,28 +240,29 @@ int main(int argc, char** argv) {
     // Without robot_pos_x/y in the config, the sensor is where ROBOT_POSE says (the fan test).  The
     // channel's key is read either way: reading a key is what declares it (tiltmap/config.h).
     const std::string pose_channel = config.get_string("planes.pose_channel", "ROBOT_POSE");
-    if (!config.has("planes.robot_pos_x"))
-      svc.subscribe_checked(pose_channel, &SnapshotHandler::on_pose, &handler);
+    if (!config.has("planes.robot_pos_x")) svc.subscribe_checked(pose_channel, &SnapshotHandler::on_pose, &handler);
     for (const char* c : {"snapshots_in", "snapshots_processed", "snapshots_skipped", "rejected_decode",
                           "rejected_snapshot", "rejected_blocks_nan", "planes_out"})
       svc.heartbeat().count(c, 0);
     int64_t skipped_seen = 0;
-    return svc.run([&](int64_t) {
-      for (Outcome& o : worker.take()) {
-        for (auto& [counter, why] : o.rejects) svc.reject(counter, why);
-        if (o.bad_blocks > 1) svc.heartbeat().count("rejected_blocks_nan", o.bad_blocks - 1);
-        if (o.message) {
-          svc.lcm().publish(out_channel, &*o.message);
-          svc.heartbeat().count("snapshots_processed");
-          svc.heartbeat().count("planes_out", o.message->nplanes);
-        }
-      }
-      int64_t skipped = worker.skipped();
-      if (skipped > skipped_seen) {
-        svc.heartbeat().count("snapshots_skipped", skipped - skipped_seen);
-        skipped_seen = skipped;
-      }
-    }, 10);
+    return svc.run(
+        [&](int64_t) {
+          for (Outcome& o : worker.take()) {
+            for (auto& [counter, why] : o.rejects) svc.reject(counter, why);
+            if (o.bad_blocks > 1) svc.heartbeat().count("rejected_blocks_nan", o.bad_blocks - 1);
+            if (o.message) {
+              svc.lcm().publish(out_channel, &*o.message);
+              svc.heartbeat().count("snapshots_processed");
+              svc.heartbeat().count("planes_out", o.message->nplanes);
+            }
+          }
+          int64_t skipped = worker.skipped();
+          if (skipped > skipped_seen) {
+            svc.heartbeat().count("snapshots_skipped", skipped - skipped_seen);
+            skipped_seen = skipped;
+          }
+        },
+        10);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "tiltmap-planes: %s\n", e.what());
     return 2;

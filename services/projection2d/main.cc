@@ -6,7 +6,6 @@
 #include <memory>
 #include <optional>
 #include <string>
-
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 #include <tiltmap_lcm/nav_grid_t.hpp>
 #include <tiltmap_lcm/pose2d_t.hpp>
@@ -31,14 +30,21 @@ tp::ProjectionParams params_from(const tiltmap::Config& c) {
   p.scan_gap_cells = static_cast<int>(c.get_int("projection2d.scan_gap", 8));
   p.obstacle_gap_cells = static_cast<int>(c.get_int("projection2d.obstacle_gap", 4));
   std::string rule = c.get_string("projection2d.traversable", "ignore");
-  if (rule == "ignore") p.traversable = tp::TraversableRule::kIgnore;
-  else if (rule == "require") p.traversable = tp::TraversableRule::kRequire;
-  else if (rule == "auto") p.traversable = tp::TraversableRule::kAuto;
-  else throw tiltmap::ConfigError("projection2d.traversable must be ignore, require or auto");
+  if (rule == "ignore")
+    p.traversable = tp::TraversableRule::kIgnore;
+  else if (rule == "require")
+    p.traversable = tp::TraversableRule::kRequire;
+  else if (rule == "auto")
+    p.traversable = tp::TraversableRule::kAuto;
+  else
+    throw tiltmap::ConfigError("projection2d.traversable must be ignore, require or auto");
   std::string ground = c.get_string("projection2d.ground", "reachable");
-  if (ground == "reachable") p.ground = tp::GroundRule::kReachable;
-  else if (ground == "floor") p.ground = tp::GroundRule::kNominalFloor;
-  else throw tiltmap::ConfigError("projection2d.ground must be reachable or floor");
+  if (ground == "reachable")
+    p.ground = tp::GroundRule::kReachable;
+  else if (ground == "floor")
+    p.ground = tp::GroundRule::kNominalFloor;
+  else
+    throw tiltmap::ConfigError("projection2d.ground must be reachable or floor");
   p.max_slope_deg = c.get_double("max_slope", 15.0);
   p.footprint_radius_m = c.get_double("projection2d.footprint_radius", 200.0) / 1000.0;
   p.seed_radius_m = c.get_double("projection2d.seed_radius", 3000.0) / 1000.0;
@@ -66,7 +72,8 @@ tp::ProjectionParams params_from(const tiltmap::Config& c) {
 class Projection2d {
  public:
   Projection2d(tiltmap::Service& svc, tp::ProjectionParams p)
-      : svc_(svc), params_(p),
+      : svc_(svc),
+        params_(p),
         grid_channel_(svc.config().get_string("projection2d.grid_channel", "NAV_GRID")),
         compress_(svc.config().get_bool("projection2d.compress", true)) {}
 
@@ -78,8 +85,10 @@ class Projection2d {
       svc_.reject("rejected_snapshot", e.what());
       return;
     }
-    if (last_seq_ && s->seq <= *last_seq_) svc_.heartbeat().count("snapshot_seq_not_increasing");
-    else if (last_seq_ && s->seq > *last_seq_ + 1) svc_.heartbeat().count("snapshots_missed", s->seq - *last_seq_ - 1);
+    if (last_seq_ && s->seq <= *last_seq_)
+      svc_.heartbeat().count("snapshot_seq_not_increasing");
+    else if (last_seq_ && s->seq > *last_seq_ + 1)
+      svc_.heartbeat().count("snapshots_missed", s->seq - *last_seq_ - 1);
     last_seq_ = s->seq;
     snapshot_seq_ = s->seq;
     snapshot_utime_ = s->utime;
@@ -128,8 +137,9 @@ class Projection2d {
   void publish() {
     try {
       tp::project_into(decoder_.body(), params_, grid_);
-      if (grid_.rejected_blocks) svc_.reject("rejected_blocks", std::to_string(grid_.rejected_blocks) +
-                                                                    " blocks outside the region or not finite");
+      if (grid_.rejected_blocks)
+        svc_.reject("rejected_blocks",
+                    std::to_string(grid_.rejected_blocks) + " blocks outside the region or not finite");
       // The grid's time is the snapshot's: no wall clock in the data path (docs/design.md §2).
       encoder_.encode(grid_, params_, snapshot_seq_, snapshot_utime_, compress_, msg_);
       svc_.lcm().publish(grid_channel_, &msg_);
@@ -139,8 +149,10 @@ class Projection2d {
         // Said once per change: an error grid is all unknown, and this is why.
         const std::string line = std::string("grid status: ") + tp::status_name(grid_.status) +
                                  (grid_.status_detail.empty() ? "" : ": " + grid_.status_detail);
-        if (tp::status_usable(grid_.status)) tiltmap::log_info(line);
-        else tiltmap::log_warn(line);
+        if (tp::status_usable(grid_.status))
+          tiltmap::log_info(line);
+        else
+          tiltmap::log_warn(line);
         last_status_ = grid_.status;
         last_detail_ = grid_.status_detail;
       }
@@ -179,11 +191,10 @@ int main(int argc, char** argv) {
     tiltmap::Service svc("projection2d", config);
     Projection2d stage(svc, params);
     svc.subscribe_checked(config.get_string("projection2d.snapshot_channel", "MLS_SNAPSHOT"),
-                        &Projection2d::on_snapshot, &stage);
+                          &Projection2d::on_snapshot, &stage);
     svc.subscribe_checked(config.get_string("projection2d.params_channel", "PROJECTION_PARAMS"),
-                        &Projection2d::on_params, &stage);
-    svc.subscribe_checked(config.get_string("projection2d.pose_channel", "ROBOT_POSE"), &Projection2d::on_pose,
-                          &stage);
+                          &Projection2d::on_params, &stage);
+    svc.subscribe_checked(config.get_string("projection2d.pose_channel", "ROBOT_POSE"), &Projection2d::on_pose, &stage);
     svc.heartbeat().set_state("ready");
     return svc.run();
   } catch (const std::exception& e) {

@@ -1,13 +1,12 @@
 #include "nav_grid_codec.h"
 
+#include <mrpt/io/CMemoryStream.h>
+#include <mrpt/serialization/CArchive.h>
 #include <zlib.h>
 
 #include <cmath>
 #include <limits>
 #include <string>
-
-#include <mrpt/io/CMemoryStream.h>
-#include <mrpt/serialization/CArchive.h>
 
 #include "tiltmap/zlib_codec.h"
 
@@ -15,10 +14,13 @@ namespace tiltmap::projection2d {
 
 float occupancy_of(int8_t c) {
   switch (c) {
-    case kFree: return 1.0f;
+    case kFree:
+      return 1.0f;
     case kObstacle:
-    case kNegative: return 0.0f;
-    default: return 0.5f;
+    case kNegative:
+      return 0.0f;
+    default:
+      return 0.5f;
   }
 }
 

@@ -4,12 +4,12 @@
 // (level 1, run-length strategy: the rasters are long runs of one class, and this is ten times
 // faster than level 9 for a grid half the size of level 1's default strategy), and the grid's status.
 #pragma once
+#include <mrpt/maps/COccupancyGridMap2D.h>
+
 #include <cstdint>
 #include <stdexcept>
-#include <vector>
-
-#include <mrpt/maps/COccupancyGridMap2D.h>
 #include <tiltmap_lcm/nav_grid_t.hpp>
+#include <vector>
 
 #include "projection.h"
 
@@ -38,8 +38,8 @@ std::vector<uint8_t> deflate_runs(const uint8_t* data, size_t n);
 // the pose fields come from params (NaN without a pose) and the status from the grid.
 class NavGridEncoder {
  public:
-  void encode(const NavGrid& grid, const ProjectionParams& params, int64_t snapshot_seq, int64_t utime,
-              bool compress, tiltmap_lcm::nav_grid_t& out);
+  void encode(const NavGrid& grid, const ProjectionParams& params, int64_t snapshot_seq, int64_t utime, bool compress,
+              tiltmap_lcm::nav_grid_t& out);
 
  private:
   mrpt::maps::COccupancyGridMap2D map_;
@@ -47,8 +47,8 @@ class NavGridEncoder {
   double x_min_ = 0, y_min_ = 0, resolution_ = 0;
 };
 
-tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& grid, const ProjectionParams& params,
-                                              int64_t snapshot_seq, int64_t utime, bool compress = true);
+tiltmap_lcm::nav_grid_t make_nav_grid_message(const NavGrid& grid, const ProjectionParams& params, int64_t snapshot_seq,
+                                              int64_t utime, bool compress = true);
 
 // Both blobs of a message, inflated and checked against its geometry (throws NavGridError).  A
 // message without MRPT's grid (n_mrpt_bytes = 0: a projection stage that sends only the class

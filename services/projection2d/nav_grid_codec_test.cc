@@ -17,9 +17,12 @@ tp::NavGrid sample_grid(int w, int h) {
   for (int y = 0; y < h; ++y)
     for (int x = 0; x < w; ++x) {
       int8_t c = tp::kFree;
-      if (x == 0 || y == 0) c = tp::kObstacle;
-      else if (x > w - 5) c = tp::kUnknown;
-      else if (x > 10 && x < 20 && y > 10 && y < 20) c = tp::kNegative;
+      if (x == 0 || y == 0)
+        c = tp::kObstacle;
+      else if (x > w - 5)
+        c = tp::kUnknown;
+      else if (x > 10 && x < 20 && y > 10 && y < 20)
+        c = tp::kNegative;
       g.classes[static_cast<size_t>(y) * w + x] = c;
     }
   for (int8_t c : g.classes) ++g.counts[static_cast<size_t>(c)];

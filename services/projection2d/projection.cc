@@ -19,10 +19,11 @@ bool map_has_traversable_flags(const L& m) {
   return false;
 }
 
-constexpr CellClass kUntraversableMark = static_cast<CellClass>(4);  // a support without the TRAVERSABLE flag (pass 1 -> 3)
-constexpr CellClass kGrazingMark = static_cast<CellClass>(5);       // no support, beams down to the floor band (pass 3 -> 4)
-constexpr CellClass kSinkMark = static_cast<CellClass>(6);          // ground carried through, beams below it (reachable rule)
-constexpr CellClass kIslandMark = static_cast<CellClass>(7);        // a place to stand nothing reached (reachable rule)
+constexpr CellClass kUntraversableMark =
+    static_cast<CellClass>(4);                                 // a support without the TRAVERSABLE flag (pass 1 -> 3)
+constexpr CellClass kGrazingMark = static_cast<CellClass>(5);  // no support, beams down to the floor band (pass 3 -> 4)
+constexpr CellClass kSinkMark = static_cast<CellClass>(6);    // ground carried through, beams below it (reachable rule)
+constexpr CellClass kIslandMark = static_cast<CellClass>(7);  // a place to stand nothing reached (reachable rule)
 
 // The gaps between scan lines.  Far from the sensor the lines of one sweep lie several cells
 // apart on the floor and on a table top.  A grazing cell (beams down to the ground, no hit) is free
@@ -335,8 +336,8 @@ Box project_nominal(const L& m, const ProjectionParams& p, NavGrid& g, bool have
       // passed beside it: the "floor" only covers part of the cell (a pit's rim, the top edge of
       // a wall face), and the cell holds a drop.
       const bool drop_inside = lo < std::max(s - step, deep);
-      const int8_t on_floor = (s < deep) | drop_inside | edge ? kNegative
-                                                              : (c0 == kUntraversableMark ? kObstacle : kFree);
+      const int8_t on_floor =
+          (s < deep) | drop_inside | edge ? kNegative : (c0 == kUntraversableMark ? kObstacle : kFree);
       // No support: a beam below the floor is a hole; one down to the floor band without a hit
       // is a grazing floor between scan lines; otherwise the floor was not seen.
       const int8_t no_floor = lo < deep ? kNegative : (lo <= support_max ? kGrazingMark : kUnknown);
@@ -363,8 +364,14 @@ Box project_nominal(const L& m, const ProjectionParams& p, NavGrid& g, bool have
 class Reachability {
  public:
   Reachability(const L& m, const ProjectionParams& p, NavGrid& g, bool have_observed, bool require_flag)
-      : m_(m), p_(p), g_(g), s_(g.scratch), have_observed_(have_observed), require_flag_(require_flag),
-        step_(static_cast<float>(p.step_height_m)), robot_(static_cast<float>(p.robot_size_m)) {}
+      : m_(m),
+        p_(p),
+        g_(g),
+        s_(g.scratch),
+        have_observed_(have_observed),
+        require_flag_(require_flag),
+        step_(static_cast<float>(p.step_height_m)),
+        robot_(static_cast<float>(p.robot_size_m)) {}
 
   // Returns the box of the grid it wrote (empty when the grid failed).
   Box run();
@@ -393,14 +400,14 @@ class Reachability {
   static constexpr float kSinkDeep = 0.03f;
   // Per cell state bits.
   enum : uint8_t {
-    kStandLevel = 1,   // a place to stand reached at one of the cell's own levels
-    kStandGraze = 2,   // a place to stand reached through the cell at a carried level (no own level)
-    kBlocked = 4,      // a level reached with something in its band (or steep, or without the flag)
-    kRim = 8,          // a level reached with a beam more than a step below it in the cell
-    kFootprint = 16,   // the robot's own footprint
-    kSink = 32,        // carried through, but its beams went below the level carried: over an edge?
-    kUnseen = 64,      // carried across though never seen at the level carried (stays unknown)
-    kOverhang = 128,   // an obstacle of surface patches only above the band's bottom (a table top)
+    kStandLevel = 1,  // a place to stand reached at one of the cell's own levels
+    kStandGraze = 2,  // a place to stand reached through the cell at a carried level (no own level)
+    kBlocked = 4,     // a level reached with something in its band (or steep, or without the flag)
+    kRim = 8,         // a level reached with a beam more than a step below it in the cell
+    kFootprint = 16,  // the robot's own footprint
+    kSink = 32,       // carried through, but its beams went below the level carried: over an edge?
+    kUnseen = 64,     // carried across though never seen at the level carried (stays unknown)
+    kOverhang = 128,  // an obstacle of surface patches only above the band's bottom (a table top)
   };
   // Node.block: a level of the cell (>= 0), carried through a grazing cell (kGraze), or carried
   // across a cell never seen at that level, the hops so far encoded below kUnseenBase.
@@ -481,9 +488,9 @@ class Reachability {
   float step_, robot_;
   Box box_{0, -1, 0, -1};
   int nbx_ = 0, nby_ = 0, pitch_ = 0, nloc_ = 0;
-  int rx_ = -1, ry_ = -1;  // the robot's cell (grid), when there is a pose
-  float zr_ = kNaN;        // the robot's ground
-  float sensor_z_ = kNaN;  // the sensor's height (the highest beam over the robot), if the map says
+  int rx_ = -1, ry_ = -1;     // the robot's cell (grid), when there is a pose
+  float zr_ = kNaN;           // the robot's ground
+  float sensor_z_ = kNaN;     // the sensor's height (the highest beam over the robot), if the map says
   bool defer_unseen_ = true;  // the first growth keeps its crossings into the unseen for later
 };
 
@@ -506,7 +513,8 @@ void Reachability::build() {
   s_.cell_fill.resize(nb);   // the block's grid row
   int64_t kmin = ncells, kmax = -1;
   for (size_t b = 0; b < nb; ++b) {
-    const int64_t ci = static_cast<int64_t>(m_.cell_i[b]) - m_.min_i, cj = static_cast<int64_t>(m_.cell_j[b]) - m_.min_j;
+    const int64_t ci = static_cast<int64_t>(m_.cell_i[b]) - m_.min_i,
+                  cj = static_cast<int64_t>(m_.cell_j[b]) - m_.min_j;
     if (ci < 0 || cj < 0 || ci >= m_.ni || cj >= m_.nj || !std::isfinite(m_.z[b]) || !std::isfinite(m_.height[b]) ||
         m_.height[b] < 0) {
       ++g_.rejected_blocks;
@@ -693,7 +701,7 @@ void Reachability::build() {
   }
   s_.state.assign(nloc_, 0);
   s_.seen_grazing.assign(nloc_, kGrazedNever);  // the padding is never entered ...
-  for (int y = 0; y < nby_; ++y)                 // ... the box is
+  for (int y = 0; y < nby_; ++y)                // ... the box is
     std::fill_n(s_.seen_grazing.data() + (y + kPad) * pitch_ + kPad, nbx_, uint8_t{0});
   s_.crossed.assign(s_.seen_grazing.begin(), s_.seen_grazing.end());
   s_.steep.assign(nloc_, 0);
@@ -772,7 +780,7 @@ bool Reachability::seed() {
             if (sec < 0) {
               const float a = std::atan2(static_cast<float>(y - ry_), static_cast<float>(x - rx_));
               sec = std::min(kSectors - 1, static_cast<int>((a + static_cast<float>(M_PI)) *
-                                                             (kSectors / (2 * static_cast<float>(M_PI)))));
+                                                            (kSectors / (2 * static_cast<float>(M_PI)))));
               if (sector_ring[sec] >= 0 && sector_ring[sec] < d) break;  // this direction voted nearer
             }
             if (sector_ring[sec] < 0) sector_ring[sec] = d, ++voted;
@@ -805,7 +813,8 @@ bool Reachability::seed() {
     for (size_t i = 0; i < lev.size(); ++i)
       if (lev[i] >= sorted[a] && lev[i] <= sorted[b - 1]) mask |= 1u << sector_of[i];
     const int n_sec = __builtin_popcount(mask);
-    if (n_sec > best_sectors || (n_sec == best_sectors && b - a > best_n)) best_sectors = n_sec, best_n = b - a, best_a = a;
+    if (n_sec > best_sectors || (n_sec == best_sectors && b - a > best_n))
+      best_sectors = n_sec, best_n = b - a, best_a = a;
   }
   zr_ = sorted[best_a + best_n / 2];
   const float lo = sorted[best_a], hi = sorted[best_a + best_n - 1];
@@ -927,9 +936,12 @@ void Reachability::grow(size_t from) {
     // cell, the foot's).
     const bool own = nd.block >= 0;
     const uint8_t had = state[l] & (kStandLevel | kStandGraze);
-    if (!had) ground[l] = z;
-    else if (own != ((had & kStandLevel) != 0) && std::fabs(z - ground[l]) <= step) { if (own) ground[l] = z; }
-    else if (std::fabs(z - zr) < std::fabs(ground[l] - zr)) ground[l] = z;
+    if (!had)
+      ground[l] = z;
+    else if (own != ((had & kStandLevel) != 0) && std::fabs(z - ground[l]) <= step) {
+      if (own) ground[l] = z;
+    } else if (std::fabs(z - zr) < std::fabs(ground[l] - zr))
+      ground[l] = z;
     state[l] |= own ? kStandLevel : kStandGraze;
     for (int off : nbr) expand(l + off, z, head, 0);
   }
@@ -978,8 +990,10 @@ void Reachability::expand(int n, float z, size_t from, int hops, bool levels_onl
     // (Its own flag: crossed at one level, it may still be ground at another, a dock's top whose
     // patches a later beam carved away.)
     s_.crossed[n] = 1;
-    if (defer_unseen_) s_.frontier.push_back({n, kUnseenBase - hops, me, z});  // only if it is needed
-    else push(n, kUnseenBase - hops, me, z);
+    if (defer_unseen_)
+      s_.frontier.push_back({n, kUnseenBase - hops, me, z});  // only if it is needed
+    else
+      push(n, kUnseenBase - hops, me, z);
   }
 }
 
@@ -1232,7 +1246,8 @@ bool Reachability::lands(int gx, int gy, float z) const {
   }
   int px = gx, py = gy;
   for (int k = 1; k <= reach; ++k) {
-    const int x = gx + static_cast<int>(std::floor(k * ux + 0.5f)), y = gy + static_cast<int>(std::floor(k * uy + 0.5f));
+    const int x = gx + static_cast<int>(std::floor(k * ux + 0.5f)),
+              y = gy + static_cast<int>(std::floor(k * uy + 0.5f));
     if (x == px && y == py) continue;
     if (!in_box(x, y)) return false;
     px = x, py = y;
@@ -1286,16 +1301,21 @@ void Reachability::classify() {
                             (state[l + pitch_] & solid) && std::fabs(ground[l - 1] - z) <= step &&
                             std::fabs(ground[l + 1] - z) <= step && std::fabs(ground[l - pitch_] - z) <= step &&
                             std::fabs(ground[l + pitch_] - z) <= step;
-        if (st & kStandLevel) c = !inside && drop_edge(l, z, true) ? kNegative : kFree;
-        else if (st & kFootprint) c = kFree;
-        else if (!inside && drop_edge(l, z)) c = kNegative;
+        if (st & kStandLevel)
+          c = !inside && drop_edge(l, z, true) ? kNegative : kFree;
+        else if (st & kFootprint)
+          c = kFree;
+        else if (!inside && drop_edge(l, z))
+          c = kNegative;
         // Carried through with its beams down to the ground: they ended on it (the map's patch
         // there may have been carved away by a later beam grazing it), free.  With its beams
         // above the ground: free where they come down on it a little farther on (the floor ahead
         // of the first scan line, between two lines, behind a low object); else free only between
         // floor patches (step 6).
-        else if (zmin[l] <= z + kTouch) c = kFree;
-        else c = bitwise || !lands(x + box_.x_lo, y + box_.y_lo, z) ? kGrazingMark : kFree;  // lands: step 6
+        else if (zmin[l] <= z + kTouch)
+          c = kFree;
+        else
+          c = bitwise || !lands(x + box_.x_lo, y + box_.y_lo, z) ? kGrazingMark : kFree;  // lands: step 6
       } else if (st & kBlocked) {
         fz[x] = ground[l];
         c = kObstacle;
@@ -1324,7 +1344,8 @@ void Reachability::classify() {
           c = kNegative;  // carried to the top of a drop (a ramp's free side)
         } else if (lower == lower) {
           s_.ground[l] = fz[x] = lower;
-          c = zmin[l] <= lower + kTouch || (!bitwise && lands(x + box_.x_lo, y + box_.y_lo, lower)) ? kFree : kGrazingMark;
+          c = zmin[l] <= lower + kTouch || (!bitwise && lands(x + box_.x_lo, y + box_.y_lo, lower)) ? kFree
+                                                                                                    : kGrazingMark;
         } else {
           c = zmin[l] < z - kSinkDeep ? kSinkMark
                                       : (bitwise || !lands(x + box_.x_lo, y + box_.y_lo, z) ? kGrazingMark : kFree);
@@ -1345,30 +1366,37 @@ void Reachability::classify() {
           // With no level (its beams ending in the band, on a table top whose hits the range noise
           // put in the next cells; or going under a table top to a floor patch too weak to stand
           // on): an obstacle between obstacles too, else unknown.
-          if (s == s) c = s < r - step || zmin[l] < s - step ? kNegative : kIslandMark;
-          else if (zmin[l] < r - step) c = kNegative;
-          else c = kIslandMark;
+          if (s == s)
+            c = s < r - step || zmin[l] < s - step ? kNegative : kIslandMark;
+          else if (zmin[l] < r - step)
+            c = kNegative;
+          else
+            c = kIslandMark;
         }
       }
       out[x] = c;
       if (bitwise) {
         if (st & (kStandLevel | kFootprint)) bits->set(RowBits::kFloor, x, y);
-        if (c == kGrazingMark) bits->set(RowBits::kGrazing, x, y);
-        else if (c == kSinkMark) bits->set(RowBits::kSink, x, y);
-        else if (c == kIslandMark) bits->set(RowBits::kIsland, x, y);
-        else if (c == kFree) bits->set(RowBits::kFreeBit, x, y);
-        else if (c == kObstacle && (s_.state[l] & kOverhang)) bits->set(RowBits::kObstacleBit, x, y);
+        if (c == kGrazingMark)
+          bits->set(RowBits::kGrazing, x, y);
+        else if (c == kSinkMark)
+          bits->set(RowBits::kSink, x, y);
+        else if (c == kIslandMark)
+          bits->set(RowBits::kIsland, x, y);
+        else if (c == kFree)
+          bits->set(RowBits::kFreeBit, x, y);
+        else if (c == kObstacle && (s_.state[l] & kOverhang))
+          bits->set(RowBits::kObstacleBit, x, y);
       }
     }
   }
   if (bitwise) {
     // A grazing cell no floor patches bridge is free where its beams land on the ground farther on.
     for (int y = 0; y < nby_; ++y)
-      bits->close_row(y, G, GO, g_.classes.data() + static_cast<int64_t>(y + box_.y_lo) * g_.width + box_.x_lo,
-                      [&](int x) {
-                        return lands(x + box_.x_lo, y + box_.y_lo, ground[(y + kPad) * pitch_ + x + kPad]) ? kFree
-                                                                                                      : kUnknown;
-                      });
+      bits->close_row(
+          y, G, GO, g_.classes.data() + static_cast<int64_t>(y + box_.y_lo) * g_.width + box_.x_lo, [&](int x) {
+            return lands(x + box_.x_lo, y + box_.y_lo, ground[(y + kPad) * pitch_ + x + kPad]) ? kFree : kUnknown;
+          });
   } else {
     const uint8_t* stp = state;
     const int x0 = box_.x_lo - kPad, y0 = box_.y_lo - kPad, pitch = pitch_;
@@ -1411,20 +1439,29 @@ Box Reachability::run() {
 
 const char* class_name(int8_t c) {
   switch (c) {
-    case kUnknown: return "unknown";
-    case kFree: return "free";
-    case kObstacle: return "obstacle";
-    case kNegative: return "negative";
-    default: return "invalid";
+    case kUnknown:
+      return "unknown";
+    case kFree:
+      return "free";
+    case kObstacle:
+      return "obstacle";
+    case kNegative:
+      return "negative";
+    default:
+      return "invalid";
   }
 }
 
 const char* status_name(GridStatus s) {
   switch (s) {
-    case GridStatus::kOk: return "ok";
-    case GridStatus::kNoPose: return "no pose";
-    case GridStatus::kNoGround: return "no ground at the robot";
-    case GridStatus::kOffMap: return "robot off the map";
+    case GridStatus::kOk:
+      return "ok";
+    case GridStatus::kNoPose:
+      return "no pose";
+    case GridStatus::kNoGround:
+      return "no ground at the robot";
+    case GridStatus::kOffMap:
+      return "robot off the map";
   }
   return "invalid";
 }
@@ -1436,8 +1473,7 @@ NavGrid project(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams& 
 }
 
 void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams& p, NavGrid& g) {
-  if (!(std::isfinite(m.cell_size_m) && m.cell_size_m > 0))
-    throw ProjectionError("cell size must be positive");
+  if (!(std::isfinite(m.cell_size_m) && m.cell_size_m > 0)) throw ProjectionError("cell size must be positive");
   if (m.ni <= 0 || m.nj <= 0) throw ProjectionError("the map's region is empty");
   const int64_t ncells = static_cast<int64_t>(m.ni) * m.nj;
   if (ncells > kMaxCells) throw ProjectionError("the map's region has too many cells");
@@ -1451,8 +1487,8 @@ void project_into(const tiltmap_lcm::mls_block_list_t& m, const ProjectionParams
         (!p.has_pose || (std::isfinite(p.robot_x_m) && std::isfinite(p.robot_y_m)))))
     throw ProjectionError("max_slope must be in (0, 90] deg, footprint and seed radii sensible, the pose finite");
   const size_t nb = static_cast<size_t>(std::max(0, m.nblocks));
-  if (m.cell_i.size() < nb || m.cell_j.size() < nb || m.z.size() < nb || m.height.size() < nb ||
-      m.kind.size() < nb || m.flags.size() < nb)
+  if (m.cell_i.size() < nb || m.cell_j.size() < nb || m.z.size() < nb || m.height.size() < nb || m.kind.size() < nb ||
+      m.flags.size() < nb)
     throw ProjectionError("block arrays shorter than nblocks");
   const bool have_observed = m.ncells == ncells && m.observed_z_min.size() == static_cast<size_t>(ncells) &&
                              m.observed_z_max.size() == static_cast<size_t>(ncells);

@@ -30,11 +30,11 @@
 //     too: a riser hit by several scan lines is a face, not a stair); else
 //     through the neighbour at z when its beams came down to within a step of z without a hit,
 //     unless they went more than 1 cm below z (then it may be over an edge: the carried ground
-//     stops there, a neighbour's own level within a step is still reached from it); else across it when nothing of it was seen at or below z + step and nothing of it
-//     reaches into the band (8 cells never seen, 40 seen only above: the shadow of something
-//     tall).  A level reached with something in its band is an obstacle, one with a beam more than
-//     a step below it in the cell is a rim (a drop); neither spreads the ground.  A cell reached
-//     at several levels (a bridge, a mezzanine over a floor) keeps the place to stand nearest z_r.
+//     stops there, a neighbour's own level within a step is still reached from it); else across it when nothing of it
+//     was seen at or below z + step and nothing of it reaches into the band (8 cells never seen, 40 seen only above:
+//     the shadow of something tall).  A level reached with something in its band is an obstacle, one with a beam more
+//     than a step below it in the cell is a rim (a drop); neither spreads the ground.  A cell reached at several levels
+//     (a bridge, a mezzanine over a floor) keeps the place to stand nearest z_r.
 //  3. Slope.  On the grown ground, a cell's slope is the smaller of its forward and backward rises
 //     along x and along y, each the median of the rises between the next 3 cells (a step's flat
 //     side, a stair's tread give 0; a ramp its slope).  Cells steeper than max_slope with another
@@ -78,9 +78,8 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
-#include <vector>
-
 #include <tiltmap_lcm/mls_block_list_t.hpp>
+#include <vector>
 
 namespace tiltmap::projection2d {
 
@@ -114,8 +113,8 @@ struct ProjectionParams {
   double step_height_m = 0.10;  // highest step the robot climbs; the band starts here (step_height)
   double floor_z_m = 0.0;       // nominal floor height (floor_z): the seeds without a pose, kNominalFloor's floor
   TraversableRule traversable = TraversableRule::kIgnore;
-  int scan_gap_cells = 8;       // floor lines up to this many cells away on both sides bridge a grazing cell (scan_gap)
-  int obstacle_gap_cells = 4;   // obstacles up to this many cells away on both sides close a free cell (obstacle_gap)
+  int scan_gap_cells = 8;      // floor lines up to this many cells away on both sides bridge a grazing cell (scan_gap)
+  int obstacle_gap_cells = 4;  // obstacles up to this many cells away on both sides close a free cell (obstacle_gap)
   GroundRule ground = GroundRule::kReachable;
   double max_slope_deg = 15.0;  // steepest surface the robot drives on (max_slope)
   bool has_pose = false;        // the robot's position is known (ROBOT_POSE or robot_pos_x/y)
@@ -133,9 +132,9 @@ struct NavGrid {
   std::array<int32_t, 4> counts{};  // cells per class
   int64_t rejected_blocks = 0;      // blocks outside the region or with non-finite numbers
   GridStatus status = GridStatus::kOk;
-  std::string status_detail;        // why, when the status is not kOk
+  std::string status_detail;                                       // why, when the status is not kOk
   float robot_ground_z = std::numeric_limits<float>::quiet_NaN();  // z_r (NaN: none)
-  int steep_cells = 0;              // cells refused as steeper than max_slope
+  int steep_cells = 0;                                             // cells refused as steeper than max_slope
 
   // Work buffers of the reachable rule, kept between calls so that projecting the next snapshot
   // into the same NavGrid allocates nothing when the sizes do not grow.
@@ -150,7 +149,7 @@ struct NavGrid {
       uint8_t stand;     // ... and nothing of its cell reaches into its band
       uint8_t visited;   // reached by the growth
     };
-    std::vector<Block> blocks;          // per bbox cell, consecutive (CSR by cell_start)
+    std::vector<Block> blocks;  // per bbox cell, consecutive (CSR by cell_start)
     struct Node {
       int32_t cell;    // bbox index
       int32_t block;   // index into blocks, -1 when the ground is carried through the cell

@@ -3,11 +3,11 @@
 // the robot stands.  `floor_rule()` runs the single-level rule the reachability replaced.
 #include "projection.h"
 
+#include <gtest/gtest.h>
+
 #include <chrono>
 #include <cmath>
 #include <limits>
-
-#include <gtest/gtest.h>
 
 namespace tp = tiltmap::projection2d;
 using L = tiltmap_lcm::mls_block_list_t;
@@ -110,10 +110,10 @@ TEST(Projection, GeometryFollowsTheRegion) {
 // 1.0 m robot does not; the legs block both.
 TEST(Projection, TableTopBlocksOnlyATallRobot) {
   MapBuilder b(3, 1);
-  b.floor(0, 0);                     // open floor
-  b.floor(1, 0);                     // under the table top
-  b.block(1, 0, 0.75f, 0.0f, false); //   the top
-  b.block(2, 0, 0.72f, 0.72f);       // a leg from the floor to the top
+  b.floor(0, 0);                      // open floor
+  b.floor(1, 0);                      // under the table top
+  b.block(1, 0, 0.75f, 0.0f, false);  //   the top
+  b.block(2, 0, 0.72f, 0.72f);        // a leg from the floor to the top
   b.block(2, 0, 0.75f, 0.0f, false);
   tp::NavGrid small = tp::project(b.m, robot(0.5));
   EXPECT_EQ(at(small, 0, 0), tp::kFree);
@@ -130,7 +130,7 @@ TEST(Projection, SomethingAboveTheRobotIsNoObstacle) {
   b.floor(0, 0);
   b.block(0, 0, 1.215f, 0.0f, false);  // the shelf top bridging the passage at 1.2 m
   b.floor(1, 0);
-  b.block(1, 0, 1.20f, 1.2f);          // its side, floor to top
+  b.block(1, 0, 1.20f, 1.2f);  // its side, floor to top
   tp::NavGrid g = tp::project(b.m, robot(1.0));
   EXPECT_EQ(at(g, 0, 0), tp::kFree);
   EXPECT_EQ(at(g, 1, 0), tp::kObstacle);
@@ -171,11 +171,11 @@ TEST(Projection, WallIsAnObstacleWithoutAFloorPatch) {
 TEST(Projection, PitIsANegativeObstacle) {
   MapBuilder b(5, 1);
   b.floor(0, 0);
-  b.block(1, 0, 0.0f, 0.5f);     // pit wall seen from inside, top at floor level, no floor patch
+  b.block(1, 0, 0.0f, 0.5f);  // pit wall seen from inside, top at floor level, no floor patch
   b.seen(1, 0, -0.45f);
-  b.floor(2, 0, -0.5f);          // pit bottom
+  b.floor(2, 0, -0.5f);  // pit bottom
   b.seen(2, 0, -0.5f);
-  b.seen(3, 0, -0.3f);           // a beam went 0.3 m into the pit and ended on the far wall
+  b.seen(3, 0, -0.3f);  // a beam went 0.3 m into the pit and ended on the far wall
   b.floor(4, 0);
   tp::NavGrid g = tp::project(b.m, robot(0.5));
   EXPECT_EQ(at(g, 0, 0), tp::kFree);  // beside the wall's top, at its level
@@ -243,11 +243,11 @@ TEST(Projection, UnseenAndHalfSeenCellsAreUnknown) {
   // Nothing to stand on anywhere: no grid (all unknown) with the reachable rule, and the old
   // rule's classes are unknown too.
   MapBuilder b(4, 1);
-  b.unseen(0, 0);            // never observed
-  b.seen(1, 0, 0.45f);       // behind the box: beams passed over it at 0.45 m and above only
-  b.seen(2, 0, 0.03f);       // beams grazed the floor band, but no floor anywhere near
+  b.unseen(0, 0);       // never observed
+  b.seen(1, 0, 0.45f);  // behind the box: beams passed over it at 0.45 m and above only
+  b.seen(2, 0, 0.03f);  // beams grazed the floor band, but no floor anywhere near
   b.unseen(3, 0);
-  b.block(3, 0, 2.5f, 0.0f); // only the ceiling was seen
+  b.block(3, 0, 2.5f, 0.0f);  // only the ceiling was seen
   for (const auto& p : {robot(0.5), floor_rule(0.5)}) {
     tp::NavGrid g = tp::project(b.m, p);
     EXPECT_EQ(at(g, 0, 0), tp::kUnknown);
@@ -343,14 +343,14 @@ TEST(Projection, TraversableFlagRules) {
 TEST(Projection, HostileBlocksAreCountedNotFatal) {
   MapBuilder b(2, 1);
   b.floor(0, 0);
-  b.block(7, 0, 0.0f, 0.0f);          // outside the region
+  b.block(7, 0, 0.0f, 0.0f);  // outside the region
   b.block(-3, 0, 0.0f, 0.0f);
-  b.block(1, 0, kNaN, 0.0f);          // not finite
-  b.block(1, 0, 0.3f, -1.0f);         // negative height
+  b.block(1, 0, kNaN, 0.0f);   // not finite
+  b.block(1, 0, 0.3f, -1.0f);  // negative height
   tp::NavGrid g = tp::project(b.m, robot(0.5));
   EXPECT_EQ(g.rejected_blocks, 4);
   EXPECT_EQ(at(g, 0, 0), tp::kFree);
-  b.m.nblocks = 100;                  // arrays shorter than the count
+  b.m.nblocks = 100;  // arrays shorter than the count
   EXPECT_THROW(tp::project(b.m, robot(0.5)), tp::ProjectionError);
   MapBuilder huge(1, 1);
   huge.m.ni = 100000;
@@ -399,7 +399,7 @@ TEST(Reachability, RampUpToAPlatformIsGround) {
   EXPECT_EQ(g.status, tp::GridStatus::kOk);
   EXPECT_NEAR(g.robot_ground_z, 0.0f, 1e-6);
   for (int i = 10; i < 40; ++i) EXPECT_EQ(at(g, i, 12), tp::kFree) << i;  // up the ramp
-  EXPECT_EQ(at(g, 50, 20), tp::kFree);                                   // the platform
+  EXPECT_EQ(at(g, 50, 20), tp::kFree);                                    // the platform
   EXPECT_NEAR(g.floor_z[20 * 60 + 50], 0.21f, 1e-6);
   // The ramp's free sides, where it stands more than a step above the floor beside it, are
   // drops; lower down they are a climbable edge.
@@ -457,8 +457,10 @@ TEST(Reachability, ARiserSeenAsPatchesIsNoStair) {
   MapBuilder v(30, 10);
   for (int j = 0; j < 10; ++j)
     for (int i = 0; i < 30; ++i) {
-      if (i == 15) v.block(i, j, 0.06f, 0.05f);
-      else v.floor(i, j, i > 15 ? 0.15f : 0.0f);
+      if (i == 15)
+        v.block(i, j, 0.06f, 0.05f);
+      else
+        v.floor(i, j, i > 15 ? 0.15f : 0.0f);
       v.seen(i, j, i == 15 ? 0.01f : (i > 15 ? 0.15f : 0.0f));
     }
   tp::NavGrid g2 = tp::project(v.m, at_cell(0.5, 2, 5));
@@ -570,7 +572,7 @@ TEST(Reachability, TheFootprintIsGround) {
   tp::NavGrid g = tp::project(b.m, p);
   EXPECT_EQ(g.status, tp::GridStatus::kOk);
   EXPECT_EQ(at(g, 20, 20), tp::kFree);
-  EXPECT_EQ(at(g, 23, 20), tp::kFree);   // 0.15 m away
+  EXPECT_EQ(at(g, 23, 20), tp::kFree);     // 0.15 m away
   EXPECT_EQ(at(g, 28, 20), tp::kUnknown);  // 0.4 m: never seen
   EXPECT_EQ(at(g, 35, 20), tp::kFree);
 }
@@ -737,7 +739,7 @@ TEST(Reachability, ATableTopsEmptyCellBetweenItsLinesIsAnObstacle) {
     }
   tp::NavGrid g = tp::project(b.m, at_cell(1.0, 2, 2));
   EXPECT_EQ(at(g, 12, 2), tp::kObstacle);
-  EXPECT_EQ(at(g, 15, 2), tp::kObstacle);  // the empty cell
+  EXPECT_EQ(at(g, 15, 2), tp::kObstacle);    // the empty cell
   g = tp::project(b.m, at_cell(0.5, 2, 2));  // above a short robot's band: not seen below
   EXPECT_EQ(at(g, 15, 2), tp::kUnknown);
 }
@@ -769,7 +771,7 @@ TEST(Reachability, HolesInATableTopAreObstacles) {
     p.scan_gap_cells = std::max(gap, 8);
     tp::NavGrid g = tp::project(b.m, p);
     EXPECT_EQ(at(g, 20, 9), tp::kObstacle) << gap;
-    EXPECT_EQ(at(g, 21, 9), tp::kObstacle) << gap;  // never seen
+    EXPECT_EQ(at(g, 21, 9), tp::kObstacle) << gap;   // never seen
     EXPECT_EQ(at(g, 24, 11), tp::kObstacle) << gap;  // a single floor hit under the top
     EXPECT_EQ(at(g, 10, 9), tp::kFree) << gap;
     EXPECT_NE(at(g, 30, 9), tp::kObstacle) << gap;  // just beyond the top's edge: nothing closes it
@@ -781,14 +783,21 @@ TEST(Reachability, ScanGapRuleBitsAgreeWithCells) {
   for (int seed = 1; seed <= 20; ++seed) {
     MapBuilder b(90, 70);
     uint32_t r = static_cast<uint32_t>(seed) * 2654435761u;
-    auto rnd = [&r]() { r = r * 1664525u + 1013904223u; return r >> 8; };
+    auto rnd = [&r]() {
+      r = r * 1664525u + 1013904223u;
+      return r >> 8;
+    };
     for (int j = 0; j < 70; ++j)
       for (int i = 0; i < 90; ++i) {
         const uint32_t v = rnd() % 100;
-        if (v < 30) b.floor(i, j, 0.0f);
-        else if (v < 35) b.block(i, j, 0.75f, 0.0f, false);
-        else if (v < 38) b.block(i, j, 1.0f, 1.0f);
-        else b.seen(i, j, 0.02f);  // grazing
+        if (v < 30)
+          b.floor(i, j, 0.0f);
+        else if (v < 35)
+          b.block(i, j, 0.75f, 0.0f, false);
+        else if (v < 38)
+          b.block(i, j, 1.0f, 1.0f);
+        else
+          b.seen(i, j, 0.02f);  // grazing
       }
     tp::ProjectionParams wide = robot(1.0);
     tp::NavGrid a = tp::project(b.m, wide);
@@ -807,9 +816,13 @@ TEST(Projection, Office400x400UnderAMillisecond) {
   MapBuilder b(400, 400, 0.0f);
   for (int j = 0; j < 400; ++j)
     for (int i = 0; i < 400; ++i) {
-      if (i == 0 || j == 0 || i == 399 || j == 399) b.block(i, j, 2.6f, 2.6f);
-      else if ((i * 7 + j * 13) % 53 == 0) { b.floor(i, j); b.block(i, j, 0.75f, 0.0f); }
-      else b.floor(i, j);
+      if (i == 0 || j == 0 || i == 399 || j == 399)
+        b.block(i, j, 2.6f, 2.6f);
+      else if ((i * 7 + j * 13) % 53 == 0) {
+        b.floor(i, j);
+        b.block(i, j, 0.75f, 0.0f);
+      } else
+        b.floor(i, j);
     }
   tp::ProjectionParams p = at_cell(1.0, 200, 200);
   tp::NavGrid g = tp::project(b.m, p);

@@ -6,10 +6,9 @@
 // raw_bytes cannot be trusted as the exact size (0, too large for the payload, or wrong).
 #pragma once
 #include <cstdint>
-#include <vector>
-
 #include <tiltmap_lcm/mls_block_list_t.hpp>
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
+#include <vector>
 
 namespace tiltmap::projection2d {
 

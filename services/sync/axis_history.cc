@@ -17,8 +17,8 @@ double AxisHistory::position(int64_t base_utime, double dt) const {
 }
 
 bool AxisHistory::quadratic_over(int64_t base, double span_s, double c[3]) const {
-  auto it = std::upper_bound(moves_.begin(), moves_.end(), base,
-                             [](int64_t t, const AxisMove& m) { return t < m.t0_utime; });
+  auto it =
+      std::upper_bound(moves_.begin(), moves_.end(), base, [](int64_t t, const AxisMove& m) { return t < m.t0_utime; });
   // A move starting inside the span: two pieces.
   if (it != moves_.end() && (it->t0_utime - base) * 1e-6 <= span_s) return false;
   if (it == moves_.begin()) {
@@ -34,10 +34,9 @@ bool AxisHistory::quadratic_over(int64_t base, double span_s, double c[3]) const
 
 void AxisHistory::piece_at(int64_t base, double dt, double c[3], double* until_dt) const {
   const int64_t t = base + static_cast<int64_t>(std::floor(dt * 1e6));
-  auto it = std::upper_bound(moves_.begin(), moves_.end(), t,
-                             [](int64_t x, const AxisMove& m) { return x < m.t0_utime; });
-  const double next = it != moves_.end() ? (it->t0_utime - base) * 1e-6
-                                         : std::numeric_limits<double>::infinity();
+  auto it =
+      std::upper_bound(moves_.begin(), moves_.end(), t, [](int64_t x, const AxisMove& m) { return x < m.t0_utime; });
+  const double next = it != moves_.end() ? (it->t0_utime - base) * 1e-6 : std::numeric_limits<double>::infinity();
   if (it == moves_.begin()) {
     c[0] = moves_.empty() ? rest_ : moves_.front().profile.params().from;
     c[1] = c[2] = 0;
@@ -67,8 +66,7 @@ AxisHistory::Cursor::Cursor(const AxisHistory& h, int64_t base_utime) : h_(h), b
   auto it = std::upper_bound(h_.moves_.begin(), h_.moves_.end(), base_utime,
                              [](int64_t t, const AxisMove& m) { return t < m.t0_utime; });
   k_ = static_cast<size_t>(it - h_.moves_.begin());
-  next_t0_ = k_ < h_.moves_.size() ? (h_.moves_[k_].t0_utime - base_) * 1e-6
-                                   : std::numeric_limits<double>::infinity();
+  next_t0_ = k_ < h_.moves_.size() ? (h_.moves_[k_].t0_utime - base_) * 1e-6 : std::numeric_limits<double>::infinity();
   cur_t0_ = k_ > 0 ? (h_.moves_[k_ - 1].t0_utime - base_) * 1e-6 : 0.0;
 }
 
@@ -76,8 +74,8 @@ void AxisHistory::Cursor::advance(double dt) {
   while (dt >= next_t0_) {
     cur_t0_ = next_t0_;
     ++k_;
-    next_t0_ = k_ < h_.moves_.size() ? (h_.moves_[k_].t0_utime - base_) * 1e-6
-                                     : std::numeric_limits<double>::infinity();
+    next_t0_ =
+        k_ < h_.moves_.size() ? (h_.moves_[k_].t0_utime - base_) * 1e-6 : std::numeric_limits<double>::infinity();
   }
 }
 

@@ -10,7 +10,7 @@
 namespace tiltmap::sync {
 
 struct AxisMove {
-  int64_t t0_utime = 0;         // the move's start (docs/design.md §4: mean of before/after the command)
+  int64_t t0_utime = 0;  // the move's start (docs/design.md §4: mean of before/after the command)
   int64_t request_id = 0;
   TiltProfile profile;
   int64_t end_utime() const { return t0_utime + static_cast<int64_t>(profile.duration() * 1e6); }
@@ -22,7 +22,10 @@ class AxisHistory {
 
   // Moves must come in t0 order (the caller rejects the others).
   void add_move(const AxisMove& m);
-  void set_rest_position(double pos) { rest_ = pos; has_rest_ = true; }
+  void set_rest_position(double pos) {
+    rest_ = pos;
+    has_rest_ = true;
+  }
   bool known() const { return has_rest_ || !moves_.empty(); }
   bool empty() const { return moves_.empty(); }
   const AxisMove* last() const { return moves_.empty() ? nullptr : &moves_.back(); }
@@ -43,12 +46,13 @@ class AxisHistory {
    public:
     Cursor(const AxisHistory& h, int64_t base_utime);
     double position(double dt);
+
    private:
     const AxisHistory& h_;
     int64_t base_;
-    size_t k_ = 0;      // index of the first move with t0 > t (moves_[k_-1] is in force)
-    double next_t0_;    // dt of moves_[k_].t0 from base (inf when none)
-    double cur_t0_;     // dt of the move in force
+    size_t k_ = 0;    // index of the first move with t0 > t (moves_[k_-1] is in force)
+    double next_t0_;  // dt of moves_[k_].t0 from base (inf when none)
+    double cur_t0_;   // dt of the move in force
     void advance(double dt);
   };
 

@@ -1,5 +1,6 @@
 #include "calibration.h"
 
+#include <Eigen/Geometry>
 #include <cctype>
 #include <cmath>
 #include <cstdlib>
@@ -8,8 +9,6 @@
 #include <set>
 #include <sstream>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 namespace tiltmap::sync {
 namespace {
@@ -64,7 +63,10 @@ class Parser {
       v.kind = Json::kObject;
       ++i_;
       skip();
-      if (i_ < s_.size() && s_[i_] == '}') { ++i_; return v; }
+      if (i_ < s_.size() && s_[i_] == '}') {
+        ++i_;
+        return v;
+      }
       for (;;) {
         skip();
         if (i_ >= s_.size() || s_[i_] != '"') fail("expected a key");
@@ -75,8 +77,14 @@ class Parser {
         if (v.fields.count(key)) fail("duplicate key '" + key + "'");
         v.fields[key] = value(depth + 1);
         skip();
-        if (i_ < s_.size() && s_[i_] == ',') { ++i_; continue; }
-        if (i_ < s_.size() && s_[i_] == '}') { ++i_; return v; }
+        if (i_ < s_.size() && s_[i_] == ',') {
+          ++i_;
+          continue;
+        }
+        if (i_ < s_.size() && s_[i_] == '}') {
+          ++i_;
+          return v;
+        }
         fail("expected ',' or '}'");
       }
     }
@@ -84,12 +92,21 @@ class Parser {
       v.kind = Json::kArray;
       ++i_;
       skip();
-      if (i_ < s_.size() && s_[i_] == ']') { ++i_; return v; }
+      if (i_ < s_.size() && s_[i_] == ']') {
+        ++i_;
+        return v;
+      }
       for (;;) {
         v.items.push_back(value(depth + 1));
         skip();
-        if (i_ < s_.size() && s_[i_] == ',') { ++i_; continue; }
-        if (i_ < s_.size() && s_[i_] == ']') { ++i_; return v; }
+        if (i_ < s_.size() && s_[i_] == ',') {
+          ++i_;
+          continue;
+        }
+        if (i_ < s_.size() && s_[i_] == ']') {
+          ++i_;
+          return v;
+        }
         fail("expected ',' or ']'");
       }
     }
@@ -98,14 +115,21 @@ class Parser {
       v.text = string();
       return v;
     }
-    if (literal("true")) { v.kind = Json::kBool; v.number = 1; return v; }
-    if (literal("false")) { v.kind = Json::kBool; return v; }
+    if (literal("true")) {
+      v.kind = Json::kBool;
+      v.number = 1;
+      return v;
+    }
+    if (literal("false")) {
+      v.kind = Json::kBool;
+      return v;
+    }
     if (literal("null")) return v;
     // a number, as JSON writes it (no NaN, no Infinity)
     const size_t start = i_;
     if (i_ < s_.size() && s_[i_] == '-') ++i_;
-    while (i_ < s_.size() && (std::isdigit(static_cast<unsigned char>(s_[i_])) || s_[i_] == '.' ||
-                              s_[i_] == 'e' || s_[i_] == 'E' || s_[i_] == '+' || s_[i_] == '-'))
+    while (i_ < s_.size() && (std::isdigit(static_cast<unsigned char>(s_[i_])) || s_[i_] == '.' || s_[i_] == 'e' ||
+                              s_[i_] == 'E' || s_[i_] == '+' || s_[i_] == '-'))
       ++i_;
     if (i_ == start) fail(std::string("unexpected '") + c + "'");
     const std::string num = s_.substr(start, i_ - start);
@@ -141,14 +165,14 @@ class Parser {
 
 // The limits beyond which a value is not a mounting error but a wrong file (docs/calibration.md).
 struct Field {
-  int n;          // 1 or 3 components
-  double limit;   // in the file's unit
+  int n;         // 1 or 3 components
+  double limit;  // in the file's unit
   const char* unit;
 };
 const std::map<std::string, Field>& fields() {
   static const std::map<std::string, Field> f = {
-      {"laser_offset_mm", {3, 50.0, "mm"}},     {"laser_rpy_deg", {3, 5.0, "deg"}},
-      {"tilt_zero_deg", {1, 5.0, "deg"}},       {"pan_zero_deg", {1, 5.0, "deg"}},
+      {"laser_offset_mm", {3, 50.0, "mm"}},         {"laser_rpy_deg", {3, 5.0, "deg"}},
+      {"tilt_zero_deg", {1, 5.0, "deg"}},           {"pan_zero_deg", {1, 5.0, "deg"}},
       {"effective_tilt_zero_deg", {1, 5.0, "deg"}}, {"laser_time_offset_ms", {1, 100.0, "ms"}}};
   return f;
 }
@@ -172,11 +196,11 @@ Calibration parse_calibration(const std::string& text, const std::string& origin
     const auto f = fields().find(key);
     if (f == fields().end()) {
       if (kInformational.count(key)) continue;
-      fail("unknown key '" + key + "' (known: laser_offset_mm, laser_rpy_deg, tilt_zero_deg, pan_zero_deg, "
+      fail("unknown key '" + key +
+           "' (known: laser_offset_mm, laser_rpy_deg, tilt_zero_deg, pan_zero_deg, "
            "effective_tilt_zero_deg, laser_time_offset_ms, and undetermined, figures, notes, source)");
     }
-    if (entry.kind != Json::kObject || !entry.fields.count("value"))
-      fail(key + " must be an object with a \"value\"");
+    if (entry.kind != Json::kObject || !entry.fields.count("value")) fail(key + " must be an object with a \"value\"");
     const Json& v = entry.fields.at("value");
     std::vector<double> got;
     if (f->second.n == 1 && v.kind == Json::kNumber) {
@@ -204,8 +228,10 @@ Calibration parse_calibration(const std::string& text, const std::string& origin
                yaw = get("laser_rpy_deg", 2) * kDeg;
   cal.rpy = Eigen::Vector3d(roll, pitch, yaw);
   if (roll != 0 || pitch != 0 || yaw != 0)
-    cal.rotation = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
-                    Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX())).toRotationMatrix();
+    cal.rotation =
+        (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+         Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
+            .toRotationMatrix();
   cal.tilt_zero = (get("tilt_zero_deg", 0) + get("effective_tilt_zero_deg", 0)) * kDeg;
   cal.pan_zero = get("pan_zero_deg", 0) * kDeg;
   cal.time_offset_s = get("laser_time_offset_ms", 0) * 1e-3;
@@ -226,9 +252,9 @@ std::string Calibration::describe() const {
   if (source.empty()) return "none";
   std::ostringstream o;
   o << source << " (offset " << offset.x() * 1e3 << ", " << offset.y() * 1e3 << ", " << offset.z() * 1e3
-    << " mm; roll/pitch/yaw " << rpy[0] / kDeg << ", " << rpy[1] / kDeg << ", " << rpy[2] / kDeg
-    << " deg; tilt zero " << tilt_zero / kDeg << " deg; pan zero " << pan_zero / kDeg << " deg; time offset "
-    << time_offset_s * 1e3 << " ms)";
+    << " mm; roll/pitch/yaw " << rpy[0] / kDeg << ", " << rpy[1] / kDeg << ", " << rpy[2] / kDeg << " deg; tilt zero "
+    << tilt_zero / kDeg << " deg; pan zero " << pan_zero / kDeg << " deg; time offset " << time_offset_s * 1e3
+    << " ms)";
   return o.str();
 }
 

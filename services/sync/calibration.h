@@ -11,10 +11,9 @@
 // With every value zero this is exactly beam_point().  The same equations are
 // tiltmap.calibrate.place() in Python (which the estimate is made with).
 #pragma once
+#include <Eigen/Core>
 #include <stdexcept>
 #include <string>
-
-#include <Eigen/Core>
 
 #include "kinematics.h"
 
@@ -28,14 +27,14 @@ struct Calibration {
   Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();  // the laser's axes in the head frame
   Eigen::Vector3d rpy = Eigen::Vector3d::Zero();           // rad, what `rotation` was made from
   Eigen::Vector3d offset = Eigen::Vector3d::Zero();        // m, the scan centre from its nominal place
-  double tilt_zero = 0;        // rad: tilt_zero_deg + effective_tilt_zero_deg
-  double pan_zero = 0;         // rad
-  double time_offset_s = 0;    // s: a reading is taken this long after its stamped instant
-  std::string source;          // the file it came from ("" = none)
+  double tilt_zero = 0;                                    // rad: tilt_zero_deg + effective_tilt_zero_deg
+  double pan_zero = 0;                                     // rad
+  double time_offset_s = 0;                                // s: a reading is taken this long after its stamped instant
+  std::string source;                                      // the file it came from ("" = none)
 
   bool identity() const {
-    return rotation == Eigen::Matrix3d::Identity() && offset.isZero(0) && tilt_zero == 0 &&
-           pan_zero == 0 && time_offset_s == 0;
+    return rotation == Eigen::Matrix3d::Identity() && offset.isZero(0) && tilt_zero == 0 && pan_zero == 0 &&
+           time_offset_s == 0;
   }
   bool geometric_identity() const { return rotation == Eigen::Matrix3d::Identity() && offset.isZero(0); }
   // One line for logs and the heartbeat's detail.
@@ -51,9 +50,9 @@ Calibration load_calibration(const std::string& path);
 Calibration parse_calibration(const std::string& text, const std::string& origin);
 
 // The calibrated chain (the equations above) with V' and P' already applied (cos/sin given).
-inline void calibrated_beam_point(const MountGeometry& m, const Calibration& cal, double cP, double sP,
-                                  double cV, double sV, double cL, double sL, double r, double rx,
-                                  double ry, double* xyz, double* origin = nullptr) {
+inline void calibrated_beam_point(const MountGeometry& m, const Calibration& cal, double cP, double sP, double cV,
+                                  double sV, double cL, double sL, double r, double rx, double ry, double* xyz,
+                                  double* origin = nullptr) {
   const Eigen::Vector3d o(-m.back + cal.offset.x(), cal.offset.y(), m.up + cal.offset.z());
   const Eigen::Vector3d h = o + r * (cal.rotation.col(0) * cL + cal.rotation.col(1) * sL);
   const double x = cV * h.x() - sV * h.z();

@@ -1,9 +1,9 @@
 #include "calibration.h"
 
-#include <cmath>
+#include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
-#include <gtest/gtest.h>
+#include <cmath>
 
 namespace tiltmap::sync {
 namespace {
@@ -12,18 +12,19 @@ constexpr double kDeg = M_PI / 180;
 
 // The calibrated chain written as plain rotations (the scene's way): the head turned by P about
 // z and tilted up by V about its y axis; in it the scan centre and the laser turned by R.
-Eigen::Vector3d by_rotations(const MountGeometry& m, const Calibration& cal, double P, double V, double L,
-                             double r) {
-  const Eigen::Matrix3d head = (Eigen::AngleAxisd(P, Eigen::Vector3d::UnitZ()) *
-                                Eigen::AngleAxisd(-V, Eigen::Vector3d::UnitY())).toRotationMatrix();
+Eigen::Vector3d by_rotations(const MountGeometry& m, const Calibration& cal, double P, double V, double L, double r) {
+  const Eigen::Matrix3d head =
+      (Eigen::AngleAxisd(P, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(-V, Eigen::Vector3d::UnitY()))
+          .toRotationMatrix();
   const Eigen::Vector3d centre = Eigen::Vector3d(-m.back, 0, m.up) + cal.offset;
-  return Eigen::Vector3d(0, 0, m.h0) + head * (centre + cal.rotation * Eigen::Vector3d(r * std::cos(L), r * std::sin(L), 0));
+  return Eigen::Vector3d(0, 0, m.h0) +
+         head * (centre + cal.rotation * Eigen::Vector3d(r * std::cos(L), r * std::sin(L), 0));
 }
 
 void calibrated(const MountGeometry& m, const Calibration& cal, double P, double V, double L, double r, double* p,
                 double* o) {
-  calibrated_beam_point(m, cal, std::cos(P), std::sin(P), std::cos(V), std::sin(V), std::cos(L), std::sin(L), r, 0,
-                        0, p, o);
+  calibrated_beam_point(m, cal, std::cos(P), std::sin(P), std::cos(V), std::sin(V), std::cos(L), std::sin(L), r, 0, 0,
+                        p, o);
 }
 
 TEST(Calibration, IdentityIsTheNominalChain) {
@@ -70,7 +71,8 @@ TEST(Calibration, ReadsWhatCalibrateWrites) {
     "laser_time_offset_ms": {"value": -12.5, "sigma": 0.3},
     "undetermined": ["laser_rpy_deg[1]", "pan_zero_deg"],
     "figures": {"rms_point_to_plane_mm": {"before": 30.1, "after": 12.0}}, "notes": [], "source": "x"
-  })", "<test>");
+  })",
+                                            "<test>");
   EXPECT_NEAR(cal.tilt_zero, 0.4 * kDeg, 1e-15);
   EXPECT_NEAR(cal.time_offset_s, -0.0125, 1e-15);
   EXPECT_NEAR(cal.offset.z(), 0.003, 1e-15);

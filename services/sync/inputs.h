@@ -14,31 +14,30 @@ constexpr int kAxisTilt = 2;
 
 // LASER_SCAN: one revolution of the URG-04LX, raw (ranges in mm, below 20 the error codes).
 struct LaserScan {
-  int64_t utime = 0;          // host time of publication
-  int64_t seq = 0;            // the driver's scan counter
-  int64_t start_utime = 0;    // host time of step 0
-  float period_s = 0;         // one revolution (s), measured from the stream
+  int64_t utime = 0;        // host time of publication
+  int64_t seq = 0;          // the driver's scan counter
+  int64_t start_utime = 0;  // host time of step 0
+  float period_s = 0;       // one revolution (s), measured from the stream
   int first_step = 0, last_step = 0, cluster = 0;
-  int32_t nranges = 0;        // as the message says (checked against ranges_mm)
+  int32_t nranges = 0;  // as the message says (checked against ranges_mm)
   std::vector<int32_t> ranges_mm;
 };
 
 // PTU_MOTION: one move of one axis, started at t0 (the SI fields).
 struct PtuMotion {
   int64_t utime = 0;
-  int64_t seq = 0;            // the driver's motion counter
-  int64_t request_id = 0;     // the PTU_COMMAND that caused it (0: the driver's own)
-  int axis = 0;               // kAxisPan or kAxisTilt (anything else is refused)
+  int64_t seq = 0;         // the driver's motion counter
+  int64_t request_id = 0;  // the PTU_COMMAND that caused it (0: the driver's own)
+  int axis = 0;            // kAxisPan or kAxisTilt (anything else is refused)
   int64_t t0_utime = 0;
-  double from_rad = 0, to_rad = 0, speed_rad_s = 0, base_speed_rad_s = 0, accel_rad_s2 = 0,
-         start_speed_rad_s = 0;
+  double from_rad = 0, to_rad = 0, speed_rad_s = 0, base_speed_rad_s = 0, accel_rad_s2 = 0, start_speed_rad_s = 0;
 };
 
 // PTU_STATE: what the PTU driver last read from the unit.
 struct PtuState {
   int64_t utime = 0;
   bool connected = false;
-  bool moving = false;        // the driver's belief: a commanded move has not finished
+  bool moving = false;  // the driver's belief: a commanded move has not finished
   int32_t pan_steps = 0, tilt_steps = 0, pan_target_steps = 0, tilt_target_steps = 0;
   double pan_rad = 0, tilt_rad = 0;
 };
@@ -55,7 +54,7 @@ struct PtuCommand {
 struct SweepRequest {
   int64_t request_id = 0;
   std::string sender;
-  std::vector<double> pans_rad;   // empty: the configured pan_init_angle
+  std::vector<double> pans_rad;  // empty: the configured pan_init_angle
   double tilt_init_rad = 0, tilt_end_rad = 0, tilt_inc_rad = 0;
 };
 

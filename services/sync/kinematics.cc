@@ -1,15 +1,15 @@
 #include "kinematics.h"
 
-#include <cmath>
-
 #include <Eigen/Dense>
+#include <cmath>
 
 namespace tiltmap::sync {
 
-Eigen::Vector3d naive_beam_point(const MountGeometry& m, double P, double V, double L, double r,
-                                 double rx, double ry, Eigen::Vector3d* origin) {
+Eigen::Vector3d naive_beam_point(const MountGeometry& m, double P, double V, double L, double r, double rx, double ry,
+                                 Eigen::Vector3d* origin) {
   const double b = m.back, c = m.up;
   Eigen::Matrix4d m1, m2, m3;
+  // clang-format off: the matrices row by row, as written in docs/design.md §4
   m1 << std::cos(P), 0, -std::sin(P), 0,
         std::sin(P), 0, std::cos(P), 0,
         0, -1, 0, m.h0,
@@ -23,6 +23,7 @@ Eigen::Vector3d naive_beam_point(const MountGeometry& m, double P, double V, dou
         std::sin(L), std::cos(L), 0, r * std::sin(L),
         0, 0, 1, c,
         0, 0, 0, 1;
+  // clang-format on
   const Eigen::Matrix4d m12 = m1 * m2;
   const Eigen::Matrix4d S = m12 * m3;
   if (origin) {

@@ -16,10 +16,10 @@
 namespace tiltmap::sync {
 
 struct MountGeometry {
-  double h0 = 1.0;            // m, tilt axis over the floor (robot_laser_height)
-  double back = 0.050;        // m, scan centre behind the tilt axis
-  double up = 0.100;          // m, scan centre above the tilt axis
-  bool upside_down = false;   // laser_upside_down: negates the beam angle L
+  double h0 = 1.0;           // m, tilt axis over the floor (robot_laser_height)
+  double back = 0.050;       // m, scan centre behind the tilt axis
+  double up = 0.100;         // m, scan centre above the tilt axis
+  bool upside_down = false;  // laser_upside_down: negates the beam angle L
 };
 
 // Beam angle L (rad) of a (possibly fractional) step of the URG-04LX: step 384 ahead, 1024 a turn.
@@ -31,9 +31,8 @@ inline double beam_angle(double step, bool upside_down) {
 
 // Closed form with precomputed cos/sin; r in m.  Writes the point and, if origin != nullptr,
 // the beam's origin.
-inline void beam_point(const MountGeometry& m, double cP, double sP, double cV, double sV,
-                       double cL, double sL, double r, double rx, double ry, double* xyz,
-                       double* origin = nullptr) {
+inline void beam_point(const MountGeometry& m, double cP, double sP, double cV, double sV, double cL, double sL,
+                       double r, double rx, double ry, double* xyz, double* origin = nullptr) {
   const double fwd = r * cL - m.back;
   const double q0 = cV * fwd - m.up * sV;
   const double lat = r * sL;
@@ -49,8 +48,7 @@ inline void beam_point(const MountGeometry& m, double cP, double sP, double cV, 
 }
 
 // The same by the three DH matrices (units of the inputs: m or mm, consistently).
-Eigen::Vector3d naive_beam_point(const MountGeometry& m, double pan_plus_heading, double tilt,
-                                 double L, double r, double rx, double ry,
-                                 Eigen::Vector3d* origin = nullptr);
+Eigen::Vector3d naive_beam_point(const MountGeometry& m, double pan_plus_heading, double tilt, double L, double r,
+                                 double rx, double ry, Eigen::Vector3d* origin = nullptr);
 
 }  // namespace tiltmap::sync

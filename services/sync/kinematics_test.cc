@@ -1,8 +1,8 @@
 #include "kinematics.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "scan_converter.h"
 #include "test_vectors.h"
@@ -12,10 +12,9 @@ namespace {
 
 constexpr double kDeg = M_PI / 180;
 
-void closed_form_mm(const MountGeometry& mm_mount, double pan, double tilt, double L, double r,
-                    double* p) {
-  beam_point(mm_mount, std::cos(pan), std::sin(pan), std::cos(tilt), std::sin(tilt), std::cos(L),
-             std::sin(L), r, 0, 0, p);
+void closed_form_mm(const MountGeometry& mm_mount, double pan, double tilt, double L, double r, double* p) {
+  beam_point(mm_mount, std::cos(pan), std::sin(pan), std::cos(tilt), std::sin(tilt), std::cos(L), std::sin(L), r, 0, 0,
+             p);
 }
 
 TEST(Kinematics, MatchesSharedVectors) {
@@ -32,8 +31,8 @@ TEST(Kinematics, MatchesSharedVectors) {
     closed_form_mm(m, pan, tilt, L, r, p);
     const Eigen::Vector3d q = naive_beam_point(m, pan, tilt, L, r, 0, 0);
     for (int k = 0; k < 3; ++k) {
-      EXPECT_NEAR(p[k], c["xyz_mm"][k], 1e-6) << "closed form, axis " << k << " pan " << c["pan_deg"][0]
-                                              << " tilt " << c["tilt_deg"][0] << " step " << c["step"][0];
+      EXPECT_NEAR(p[k], c["xyz_mm"][k], 1e-6) << "closed form, axis " << k << " pan " << c["pan_deg"][0] << " tilt "
+                                              << c["tilt_deg"][0] << " step " << c["step"][0];
       EXPECT_NEAR(q[k], c["xyz_mm"][k], 1e-6) << "naive, axis " << k;
     }
   }

@@ -16,17 +16,14 @@ void PoseHistory::add(const Pose2D& p) {
 
 bool PoseHistory::static_during(int64_t a, int64_t b) const {
   if (poses_.size() <= 1) {
-    return poses_.empty() || (poses_[0].vx == 0 && poses_[0].vy == 0 && poses_[0].omega == 0) ||
-           b < poses_[0].utime;
+    return poses_.empty() || (poses_[0].vx == 0 && poses_[0].vy == 0 && poses_[0].omega == 0) || b < poses_[0].utime;
   }
   const Pose2D& last = poses_.back();
   if (b > last.utime && (last.vx != 0 || last.vy != 0 || last.omega != 0)) return false;
   // Poses from the one before a to the one after b must all be equal.
-  auto lo = std::upper_bound(poses_.begin(), poses_.end(), a,
-                             [](int64_t t, const Pose2D& p) { return t < p.utime; });
+  auto lo = std::upper_bound(poses_.begin(), poses_.end(), a, [](int64_t t, const Pose2D& p) { return t < p.utime; });
   if (lo != poses_.begin()) --lo;
-  auto hi = std::upper_bound(poses_.begin(), poses_.end(), b,
-                             [](int64_t t, const Pose2D& p) { return t < p.utime; });
+  auto hi = std::upper_bound(poses_.begin(), poses_.end(), b, [](int64_t t, const Pose2D& p) { return t < p.utime; });
   if (hi != poses_.end()) ++hi;
   for (auto it = lo; it != hi; ++it)
     if (it->x != lo->x || it->y != lo->y || it->theta != lo->theta) return false;
@@ -34,14 +31,17 @@ bool PoseHistory::static_during(int64_t a, int64_t b) const {
 }
 
 // k = index of the first pose with utime > t (t = base + t_rel_s).
-void PoseHistory::interpolate(size_t k, double t_rel_s, int64_t base, double* x, double* y,
-                              double* th) const {
+void PoseHistory::interpolate(size_t k, double t_rel_s, int64_t base, double* x, double* y, double* th) const {
   if (poses_.empty()) {
-    *x = initial_.x; *y = initial_.y; *th = initial_.theta;
+    *x = initial_.x;
+    *y = initial_.y;
+    *th = initial_.theta;
     return;
   }
   if (k == 0) {
-    *x = poses_[0].x; *y = poses_[0].y; *th = poses_[0].theta;
+    *x = poses_[0].x;
+    *y = poses_[0].y;
+    *th = poses_[0].theta;
     return;
   }
   const Pose2D& p = poses_[k - 1];
@@ -78,8 +78,7 @@ PoseHistory::Cursor::Cursor(const PoseHistory& h, int64_t base) : h_(h), base_(b
 }
 
 void PoseHistory::Cursor::set_next() {
-  next_dt_ = k_ < h_.poses_.size() ? (h_.poses_[k_].utime - base_) * 1e-6
-                                   : std::numeric_limits<double>::infinity();
+  next_dt_ = k_ < h_.poses_.size() ? (h_.poses_[k_].utime - base_) * 1e-6 : std::numeric_limits<double>::infinity();
 }
 
 void PoseHistory::Cursor::at(double dt, double* x, double* y, double* th) {

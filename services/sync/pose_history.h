@@ -11,8 +11,8 @@ namespace tiltmap::sync {
 
 struct Pose2D {
   int64_t utime = 0;
-  double x = 0, y = 0, theta = 0;       // m, m, rad
-  double vx = 0, vy = 0, omega = 0;     // robot frame, m/s, rad/s
+  double x = 0, y = 0, theta = 0;    // m, m, rad
+  double vx = 0, vy = 0, omega = 0;  // robot frame, m/s, rad/s
 };
 
 class PoseHistory {
@@ -32,10 +32,11 @@ class PoseHistory {
    public:
     Cursor(const PoseHistory& h, int64_t base_utime);
     void at(double dt, double* x, double* y, double* theta);
+
    private:
     const PoseHistory& h_;
     int64_t base_;
-    size_t k_;          // first pose with utime > t
+    size_t k_;  // first pose with utime > t
     double next_dt_;
     void set_next();
   };

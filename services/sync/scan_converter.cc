@@ -38,14 +38,14 @@ class SinCosTracker {
 // time per piece): no branches, single precision (the output is float; the error stays under a
 // micrometre at 5.6 m), so the compiler vectorises it (and an AVX2 clone is picked at run time).
 struct ScanKernel {
-  const float* step_dt;             // time of each reading after step 0 (s)
+  const float* step_dt;  // time of each reading after step 0 (s)
   const float* cL;
   const float* sL;
   const int32_t* ranges_mm;
-  int i0, i1;                       // the readings of one piece of the tilt's motion
-  float dt0, c0, c1, c2;            // tilt − Vmid = c0 + u·(c1 + u·c2), u = dt − dt0
+  int i0, i1;             // the readings of one piece of the tilt's motion
+  float dt0, c0, c1, c2;  // tilt − Vmid = c0 + u·(c1 + u·c2), u = dt − dt0
   float cVm, sVm, cP, sP, rx, ry, h0, back, up;
-  float V_rel_lo, inv_tol;          // origin bucket = floor((tilt − Vmid − V_rel_lo) / tol)
+  float V_rel_lo, inv_tol;  // origin bucket = floor((tilt − Vmid − V_rel_lo) / tol)
 };
 
 TILTMAP_TARGET_CLONES
@@ -88,12 +88,12 @@ void interleave_xyz(const float* x, const float* y, const float* z, int n, float
 #if defined(TILTMAP_SSE2)
   for (; i + 4 <= n; i += 4) {
     const __m128 vx = _mm_loadu_ps(x + i), vy = _mm_loadu_ps(y + i), vz = _mm_loadu_ps(z + i);
-    const __m128 xy0 = _mm_unpacklo_ps(vx, vy);                            // x0 y0 x1 y1
-    const __m128 xy1 = _mm_unpackhi_ps(vx, vy);                            // x2 y2 x3 y3
-    const __m128 t0 = _mm_shuffle_ps(vz, xy0, _MM_SHUFFLE(2, 2, 0, 0));    // z0 z0 x1 x1
-    const __m128 t1 = _mm_shuffle_ps(xy0, vz, _MM_SHUFFLE(1, 1, 3, 3));    // y1 y1 z1 z1
-    const __m128 t2 = _mm_shuffle_ps(vz, xy1, _MM_SHUFFLE(2, 2, 2, 2));    // z2 z2 x3 x3
-    const __m128 t3 = _mm_shuffle_ps(xy1, vz, _MM_SHUFFLE(3, 3, 3, 3));    // y3 y3 z3 z3
+    const __m128 xy0 = _mm_unpacklo_ps(vx, vy);                                        // x0 y0 x1 y1
+    const __m128 xy1 = _mm_unpackhi_ps(vx, vy);                                        // x2 y2 x3 y3
+    const __m128 t0 = _mm_shuffle_ps(vz, xy0, _MM_SHUFFLE(2, 2, 0, 0));                // z0 z0 x1 x1
+    const __m128 t1 = _mm_shuffle_ps(xy0, vz, _MM_SHUFFLE(1, 1, 3, 3));                // y1 y1 z1 z1
+    const __m128 t2 = _mm_shuffle_ps(vz, xy1, _MM_SHUFFLE(2, 2, 2, 2));                // z2 z2 x3 x3
+    const __m128 t3 = _mm_shuffle_ps(xy1, vz, _MM_SHUFFLE(3, 3, 3, 3));                // y3 y3 z3 z3
     _mm_storeu_ps(out + 3 * i, _mm_shuffle_ps(xy0, t0, _MM_SHUFFLE(2, 0, 1, 0)));      // x0 y0 z0 x1
     _mm_storeu_ps(out + 3 * i + 4, _mm_shuffle_ps(t1, xy1, _MM_SHUFFLE(1, 0, 2, 0)));  // y1 z1 x2 y2
     _mm_storeu_ps(out + 3 * i + 8, _mm_shuffle_ps(t2, t3, _MM_SHUFFLE(2, 0, 2, 0)));   // z2 x3 y3 z3
@@ -154,9 +154,8 @@ void ScanConverter::ensure_table(const ScanTiming& t, int n) {
   }
 }
 
-void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, double V_fixed,
-                              double cP, double sP, double rx, double ry, double min_mm,
-                              double max_mm, PointBuffer* out) {
+void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, double V_fixed, double cP, double sP,
+                              double rx, double ry, double min_mm, double max_mm, PointBuffer* out) {
   const int n = scan.n;
   // The kernel writes every reading in place; the invalid ones are squeezed out afterwards.
   kx_.resize(n);
@@ -176,7 +175,10 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
 
   // The pieces of the tilt's motion over the scan (one for a still tilt or algorithms 1 and 2),
   // each kept within ±0.1 rad of its middle (the kernel's series).
-  struct Piece { int i0, i1; double dt0, c[3], Vmid; };
+  struct Piece {
+    int i0, i1;
+    double dt0, c[3], Vmid;
+  };
   Piece pieces[32];
   int npieces = 0;
   double V_lo = 1e300, V_hi = -1e300;
@@ -186,7 +188,10 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
     if (tilt) tilt->piece_at(scan.start_utime, p.dt0, p.c, &until);
     if (until < std::numeric_limits<double>::infinity())
       p.i1 = std::max(i0 + 1, static_cast<int>(std::lower_bound(step + i0, step + n, until / step_dt) - step));
-    auto V = [&](double t) { const double u = t - p.dt0; return p.c[0] + u * (p.c[1] + u * p.c[2]); };
+    auto V = [&](double t) {
+      const double u = t - p.dt0;
+      return p.c[0] + u * (p.c[1] + u * p.c[2]);
+    };
     double lo, hi;
     for (;;) {
       const double ta = step[p.i0] * step_dt, tb = step[p.i1 - 1] * step_dt;
@@ -216,10 +221,26 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
   // every point's origin is within half the tolerance of its beam's own.
   const double tol_angle = tol_angle_;
   const int nbuckets = static_cast<int>((V_hi - V_lo) / tol_angle) + 1;
-  ScanKernel k{kdtf_.data(), cosLf_.data(), sinLf_.data(), scan.ranges_mm, 0, 0, 0, 0, 0, 0, 1, 0,
-               static_cast<float>(cP), static_cast<float>(sP), static_cast<float>(rx),
-               static_cast<float>(ry), static_cast<float>(mount_.h0),
-               static_cast<float>(mount_.back), static_cast<float>(mount_.up), 0,
+  ScanKernel k{kdtf_.data(),
+               cosLf_.data(),
+               sinLf_.data(),
+               scan.ranges_mm,
+               0,
+               0,
+               0,
+               0,
+               0,
+               0,
+               1,
+               0,
+               static_cast<float>(cP),
+               static_cast<float>(sP),
+               static_cast<float>(rx),
+               static_cast<float>(ry),
+               static_cast<float>(mount_.h0),
+               static_cast<float>(mount_.back),
+               static_cast<float>(mount_.up),
+               0,
                static_cast<float>(1.0 / tol_angle)};
   for (int j = 0; j < npieces; ++j) {
     const Piece& p = pieces[j];
@@ -263,9 +284,12 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
   for (int i = 0; i < n && invalid > 0; ++i) {
     const int32_t r_mm = ranges[i];
     if (r_mm < lo_mm || r_mm > hi_mm) {
-      if (r_mm >= 0 && r_mm < 20) ++out->dropped_code[r_mm];
-      else if (r_mm > hi_mm) ++out->dropped_far;
-      else ++out->dropped_invalid;
+      if (r_mm >= 0 && r_mm < 20)
+        ++out->dropped_code[r_mm];
+      else if (r_mm > hi_mm)
+        ++out->dropped_far;
+      else
+        ++out->dropped_invalid;
       continue;
     }
     if (m != i) {  // in place: m < i, so nothing still needed is overwritten
@@ -285,9 +309,8 @@ void ScanConverter::fast_scan(const ScanData& scan, const AxisHistory* tilt, dou
   out->origin_index.resize(m);
 }
 
-ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pan,
-                                     const AxisHistory& tilt, const PoseHistory& poses,
-                                     PointBuffer* out, bool naive) {
+ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pan, const AxisHistory& tilt,
+                                     const PoseHistory& poses, PointBuffer* out, bool naive) {
   // The arrays are resized, not cleared: no zero-filling of a whole scan's worth each time.
   out->reset_counters();
   if (!pan.known() || !tilt.known()) {
@@ -305,8 +328,7 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   const bool calibrated = !cal.identity();
   const int64_t t_q = t_s + static_cast<int64_t>(std::llround(cal.time_offset_s * 1e6));
 
-  if (opt_.algorithm == Algorithm::kStopAndGo &&
-      (pan.moving_during(t_s, t_end) || tilt.moving_during(t_s, t_end))) {
+  if (opt_.algorithm == Algorithm::kStopAndGo && (pan.moving_during(t_s, t_end) || tilt.moving_during(t_s, t_end))) {
     out->clear();
     return ConvertStatus::kMoving;
   }
@@ -327,8 +349,7 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
     const double V0 = per_beam ? 0.0 : tilt.position(t_s, 0.0);
     const double P = pq[0] + rth;
     convert_general_ = false;
-    fast_scan(scan, per_beam ? &tilt : nullptr, V0, std::cos(P), std::sin(P), rx, ry, min_mm,
-              max_mm, out);
+    fast_scan(scan, per_beam ? &tilt : nullptr, V0, std::cos(P), std::sin(P), rx, ry, min_mm, max_mm, out);
     if (!convert_general_) return ConvertStatus::kOk;
     out->reset_counters();
   }
@@ -378,8 +399,10 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
   for (int i = 0; i < n; ++i) {
     const int32_t r_mm = scan.ranges_mm[i];
     if (r_mm < min_mm) {
-      if (r_mm >= 0 && r_mm < 20) ++out->dropped_code[r_mm];
-      else ++out->dropped_invalid;
+      if (r_mm >= 0 && r_mm < 20)
+        ++out->dropped_code[r_mm];
+      else
+        ++out->dropped_invalid;
       continue;
     }
     if (r_mm > max_mm) {
@@ -398,7 +421,10 @@ ConvertStatus ScanConverter::convert(const ScanData& scan, const AxisHistory& pa
       const double L = beam_angle(stepv[i], mount_.upside_down);
       Eigen::Vector3d ov;
       const Eigen::Vector3d pv = naive_beam_point(mount_, H + rth, V, L, r, rx, ry, &ov);
-      for (int k = 0; k < 3; ++k) { p[k] = pv[k]; o[k] = ov[k]; }
+      for (int k = 0; k < 3; ++k) {
+        p[k] = pv[k];
+        o[k] = ov[k];
+      }
     } else {
       if (!P_const) trP.eval(H + rth, &cP, &sP);
       if (!V_const) trV.eval(V, &cV, &sV);

@@ -24,14 +24,14 @@ enum class Algorithm { kStopAndGo = 1, kPerRevolution = 2, kPerBeam = 3 };
 
 struct ConverterOptions {
   Algorithm algorithm = Algorithm::kPerBeam;
-  double min_range_m = 0.020;        // below: the URG's error codes
-  double max_range_m = 5.600;        // beyond: dropped (the URG's DMAX)
-  double origin_tolerance_m = 0.001; // a new origin once the sensor moved this much in a scan
-  Calibration calibration;           // the rig's deviations (calibration.h); identity: the drawing's
+  double min_range_m = 0.020;         // below: the URG's error codes
+  double max_range_m = 5.600;         // beyond: dropped (the URG's DMAX)
+  double origin_tolerance_m = 0.001;  // a new origin once the sensor moved this much in a scan
+  Calibration calibration;            // the rig's deviations (calibration.h); identity: the drawing's
 };
 
 struct ScanData {
-  int64_t start_utime = 0;           // host time of step 0
+  int64_t start_utime = 0;  // host time of step 0
   ScanTiming timing;
   const int32_t* ranges_mm = nullptr;
   int n = 0;
@@ -40,11 +40,11 @@ struct ScanData {
 enum class ConvertStatus { kOk, kMoving, kUnknownAxes };
 
 struct PointBuffer {
-  std::vector<float> xyz, variance, dt, origins;   // xyz and origins: 3 per entry
+  std::vector<float> xyz, variance, dt, origins;  // xyz and origins: 3 per entry
   std::vector<int32_t> origin_index;
-  std::array<int64_t, 20> dropped_code{};          // readings dropped per URG error code
-  int64_t dropped_invalid = 0;                      // negative values (not a URG code)
-  int64_t dropped_far = 0;                          // beyond max_range
+  std::array<int64_t, 20> dropped_code{};  // readings dropped per URG error code
+  int64_t dropped_invalid = 0;             // negative values (not a URG code)
+  int64_t dropped_far = 0;                 // beyond max_range
   size_t size() const { return variance.size(); }
   size_t norigins() const { return origins.size() / 3; }
   void clear();
@@ -67,8 +67,8 @@ class ScanConverter {
   // Appends the scan's points to `out` (cleared first).  `naive`: the same with three 4×4
   // products and library trigonometry per beam (reference for tests and the benchmark; it applies
   // a calibration's clock offset and encoder zeros but not its laser offset and angles).
-  ConvertStatus convert(const ScanData& scan, const AxisHistory& pan, const AxisHistory& tilt,
-                        const PoseHistory& poses, PointBuffer* out, bool naive = false);
+  ConvertStatus convert(const ScanData& scan, const AxisHistory& pan, const AxisHistory& tilt, const PoseHistory& poses,
+                        PointBuffer* out, bool naive = false);
 
  private:
   MountGeometry mount_;
@@ -83,8 +83,8 @@ class ScanConverter {
   double tol_angle_ = 0;
   double kdt_period_ = -1;
   // tilt == nullptr: the tilt is V_fixed for the whole scan (algorithms 1 and 2).
-  void fast_scan(const ScanData& scan, const AxisHistory* tilt, double V_fixed, double cP,
-                 double sP, double rx, double ry, double min_mm, double max_mm, PointBuffer* out);
+  void fast_scan(const ScanData& scan, const AxisHistory* tilt, double V_fixed, double cP, double sP, double rx,
+                 double ry, double min_mm, double max_mm, PointBuffer* out);
 };
 
 }  // namespace tiltmap::sync

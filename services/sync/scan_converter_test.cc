@@ -1,8 +1,8 @@
 #include "scan_converter.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 namespace tiltmap::sync {
 namespace {

@@ -37,11 +37,10 @@ bool ScanQueue::add_scan(LaserScan m, int64_t arrival) {
   std::ostringstream why;
   const int cluster = m.cluster;
   const int expected = cluster >= 1 ? (m.last_step - m.first_step + cluster) / cluster : -1;
-  if (m.nranges <= 0 || m.nranges > 1024 || static_cast<size_t>(m.nranges) != m.ranges_mm.size() ||
-      cluster < 1 || cluster > 99 || m.first_step < 0 || m.last_step > 1023 ||
-      m.last_step < m.first_step || m.nranges != expected) {
-    why << "scan " << m.seq << ": malformed length (nranges " << m.nranges << ", steps "
-        << m.first_step << ".." << m.last_step << ", cluster " << cluster << ")";
+  if (m.nranges <= 0 || m.nranges > 1024 || static_cast<size_t>(m.nranges) != m.ranges_mm.size() || cluster < 1 ||
+      cluster > 99 || m.first_step < 0 || m.last_step > 1023 || m.last_step < m.first_step || m.nranges != expected) {
+    why << "scan " << m.seq << ": malformed length (nranges " << m.nranges << ", steps " << m.first_step << ".."
+        << m.last_step << ", cluster " << cluster << ")";
     reject("rejected_length", why.str());
     return false;
   }
@@ -52,14 +51,12 @@ bool ScanQueue::add_scan(LaserScan m, int64_t arrival) {
   }
   const double skew = std::fabs(static_cast<double>(m.utime - m.start_utime)) * 1e-6;
   if (skew > opt_.max_time_skew_s) {
-    why << "scan " << m.seq << ": scan_start_utime " << m.start_utime << " is " << skew
-        << " s from its utime";
+    why << "scan " << m.seq << ": scan_start_utime " << m.start_utime << " is " << skew << " s from its utime";
     reject("rejected_time_jump", why.str());
     return false;
   }
   if (m.start_utime <= last_scan_start_) {
-    why << "scan " << m.seq << ": starts at " << m.start_utime << ", not after the previous "
-        << last_scan_start_;
+    why << "scan " << m.seq << ": starts at " << m.start_utime << ", not after the previous " << last_scan_start_;
     reject("rejected_time_backwards", why.str());
     return false;
   }
@@ -83,8 +80,7 @@ const AxisMove* ScanQueue::add_motion(const PtuMotion& m) {
     reject("rejected_axis", why.str());
     return nullptr;
   }
-  if (!finite({m.from_rad, m.to_rad, m.speed_rad_s, m.base_speed_rad_s, m.accel_rad_s2,
-               m.start_speed_rad_s})) {
+  if (!finite({m.from_rad, m.to_rad, m.speed_rad_s, m.base_speed_rad_s, m.accel_rad_s2, m.start_speed_rad_s})) {
     why << "a non-finite number";
     reject("rejected_nan", why.str());
     return nullptr;
@@ -143,8 +139,8 @@ bool ScanQueue::add_pose(const Pose2D& m) {
     return false;
   }
   if (m.utime < last_pose_utime_) {
-    reject("rejected_time_backwards", "ROBOT_POSE at " + std::to_string(m.utime) +
-           ": before the previous one " + std::to_string(last_pose_utime_));
+    reject("rejected_time_backwards", "ROBOT_POSE at " + std::to_string(m.utime) + ": before the previous one " +
+                                          std::to_string(last_pose_utime_));
     return false;
   }
   last_pose_utime_ = m.utime;
@@ -181,8 +177,9 @@ void ScanQueue::release() {
       if (q.waited && expired) {
         // Released because the command it waited for was never answered.
         count_("scans_wait_timeout", 1);
-        log_once("scans_wait_timeout", "scan " + std::to_string(q.scan.seq) +
-                 ": no PTU_MOTION for a pending PTU_COMMAND in time; placed with the moves known");
+        log_once("scans_wait_timeout",
+                 "scan " + std::to_string(q.scan.seq) +
+                     ": no PTU_MOTION for a pending PTU_COMMAND in time; placed with the moves known");
       }
       place(q);
       queue_.pop_front();
@@ -192,13 +189,14 @@ void ScanQueue::release() {
     if (bus_time_ - q.end_utime > static_cast<int64_t>(opt_.wait_timeout_s * 1e6)) {
       if (pan_.known() && tilt_.known()) {
         count_("scans_wait_timeout", 1);
-        log_once("scans_wait_timeout", "scan " + std::to_string(q.scan.seq) +
-                 ": no PTU_MOTION for a pending PTU_COMMAND in time; placed with the moves known");
+        log_once("scans_wait_timeout",
+                 "scan " + std::to_string(q.scan.seq) +
+                     ": no PTU_MOTION for a pending PTU_COMMAND in time; placed with the moves known");
         place(q);
       } else {
         count_("scans_unplaced", 1);
         log_once("scans_unplaced", "scan " + std::to_string(q.scan.seq) +
-                 ": dropped, the PTU's position is unknown (no PTU_STATE or PTU_MOTION yet)");
+                                       ": dropped, the PTU's position is unknown (no PTU_STATE or PTU_MOTION yet)");
       }
       queue_.pop_front();
       continue;
@@ -214,8 +212,8 @@ bool ScanQueue::expire_pending() {
     // in double: a hostile utime near INT64_MAX must not overflow the difference
     if (static_cast<double>(bus_time_) - static_cast<double>(it->second) > opt_.command_timeout_s * 1e6) {
       count_("commands_unanswered", 1);
-      log_once("commands_unanswered", "PTU_COMMAND " + std::to_string(it->first) +
-               ": neither PTU_MOTION nor ERRORS in time");
+      log_once("commands_unanswered",
+               "PTU_COMMAND " + std::to_string(it->first) + ": neither PTU_MOTION nor ERRORS in time");
       it = pending_.erase(it);
       any = true;
     } else {
@@ -238,8 +236,8 @@ void ScanQueue::place(const QueuedScan& q) {
   const bool tilt_moving = last_state_.moving && last_state_.tilt_steps != last_state_.tilt_target_steps;
   if (have_state_ && ((pan_.empty() && pan_moving) || (tilt_.empty() && tilt_moving))) {
     count_("scans_unplaced_moving", 1);
-    log_once("scans_unplaced_moving", "scan " + std::to_string(m.seq) +
-             ": the PTU is moving and no PTU_MOTION is known for it; not placed");
+    log_once("scans_unplaced_moving",
+             "scan " + std::to_string(m.seq) + ": the PTU is moving and no PTU_MOTION is known for it; not placed");
     return;
   }
   const ConvertStatus st = converter_.convert(scan, pan_, tilt_, poses_, &buf_);

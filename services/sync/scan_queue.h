@@ -25,10 +25,10 @@
 namespace tiltmap::sync {
 
 struct ScanQueueOptions {
-  double wait_timeout_s = 0.5;       // a scan waits this long (bus time) for a PTU_MOTION
-  size_t max_queued_scans = 16;      // beyond: the oldest waiting scan is dropped
-  double command_timeout_s = 0.5;    // a PTU_COMMAND without PTU_MOTION/ERRORS stops blocking
-  double max_time_skew_s = 2.0;      // a message's times may differ from its utime this much
+  double wait_timeout_s = 0.5;     // a scan waits this long (bus time) for a PTU_MOTION
+  size_t max_queued_scans = 16;    // beyond: the oldest waiting scan is dropped
+  double command_timeout_s = 0.5;  // a PTU_COMMAND without PTU_MOTION/ERRORS stops blocking
+  double max_time_skew_s = 2.0;    // a message's times may differ from its utime this much
 };
 
 // A scan leaving the queue, placed: valid only during the callback.
@@ -68,7 +68,7 @@ class ScanQueue {
 
   bool empty() const { return queue_.empty(); }
   size_t size() const { return queue_.size(); }
-  int64_t bus_time() const { return bus_time_; }   // the newest utime seen
+  int64_t bus_time() const { return bus_time_; }  // the newest utime seen
   size_t pending_commands() const { return pending_.size(); }
 
  private:
@@ -87,8 +87,8 @@ class ScanQueue {
   PoseHistory poses_;
   PointBuffer buf_;
   std::deque<QueuedScan> queue_;
-  std::map<int64_t, int64_t> pending_;   // PTU_COMMAND request_id -> its utime
-  int64_t bus_time_ = 0;                 // newest utime seen (the data path's clock)
+  std::map<int64_t, int64_t> pending_;  // PTU_COMMAND request_id -> its utime
+  int64_t bus_time_ = 0;                // newest utime seen (the data path's clock)
   int64_t last_scan_start_ = INT64_MIN, last_pose_utime_ = INT64_MIN;
   int64_t last_t0_[3] = {INT64_MIN, INT64_MIN, INT64_MIN};  // per axis (1 pan, 2 tilt)
   PtuState last_state_;

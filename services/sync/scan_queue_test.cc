@@ -1,13 +1,13 @@
 #include "scan_queue.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdint>
 #include <limits>
 #include <map>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 namespace tiltmap::sync {
 namespace {
@@ -67,12 +67,13 @@ struct QueueFixture {
   ScanQueue queue;
   explicit QueueFixture(ScanQueueOptions o = {})
       : options(o),
-        queue(MountGeometry{}, ConverterOptions{}, Pose2D{}, o,
-              [this](const std::string& c, int64_t n) { counters[c] += n; },
-              [this](const PlacedScan& p) {
-                EXPECT_EQ(p.points.size(), p.scan.ranges_mm.size());
-                placed.push_back(Placed{p.scan.seq, p.scan.start_utime, p.end_utime, p.arrival, p.points.xyz});
-              }) {}
+        queue(
+            MountGeometry{}, ConverterOptions{}, Pose2D{}, o,
+            [this](const std::string& c, int64_t n) { counters[c] += n; },
+            [this](const PlacedScan& p) {
+              EXPECT_EQ(p.points.size(), p.scan.ranges_mm.size());
+              placed.push_back(Placed{p.scan.seq, p.scan.start_utime, p.end_utime, p.arrival, p.points.xyz});
+            }) {}
   int64_t counter(const std::string& c) const {
     auto it = counters.find(c);
     return it == counters.end() ? 0 : it->second;
@@ -160,9 +161,9 @@ TEST(ScanQueue, ScanAfterACommandWaitsForItsMotion) {
 TEST(ScanQueue, OnlyCommandsThatCanMoveTheAxesBlock) {
   QueueFixture f;
   ASSERT_TRUE(f.queue.add_state(at_rest(kT, 0.0, -45 * kDeg)));
-  f.queue.add_command(PtuCommand{kT, 1, PtuCommand::Kind::kOther});         // e.g. an acceleration
-  f.queue.add_command(PtuCommand{kT, 2, PtuCommand::Kind::kSetSpeed});      // nothing moving
-  f.queue.add_command(PtuCommand{kT, 0, PtuCommand::Kind::kMove});          // no id: no reply to wait for
+  f.queue.add_command(PtuCommand{kT, 1, PtuCommand::Kind::kOther});     // e.g. an acceleration
+  f.queue.add_command(PtuCommand{kT, 2, PtuCommand::Kind::kSetSpeed});  // nothing moving
+  f.queue.add_command(PtuCommand{kT, 0, PtuCommand::Kind::kMove});      // no id: no reply to wait for
   EXPECT_EQ(f.queue.pending_commands(), 0u);
   ASSERT_NE(f.queue.add_motion(tilt_move(1, kT + 10'000)), nullptr);
   f.queue.add_command(PtuCommand{kT + 1'000'000, 3, PtuCommand::Kind::kSetSpeed});  // during the move
@@ -194,7 +195,7 @@ TEST(ScanQueue, ScansThatCanNeverBePlacedAreDroppedAndCounted) {
     f.queue.release();
   }
   EXPECT_TRUE(f.placed.empty());
-  EXPECT_EQ(f.counter("scans_unplaced"), 4);   // scans 0..3
+  EXPECT_EQ(f.counter("scans_unplaced"), 4);  // scans 0..3
   EXPECT_EQ(f.queue.size(), 6u);
   EXPECT_EQ(f.counter("scans_queue_overflow"), 0);
 

@@ -7,7 +7,7 @@
 namespace tiltmap::sync {
 
 struct ScanTiming {
-  double period_s = 0.1;   // 1/f
+  double period_s = 0.1;  // 1/f
   int first_step = 44;
   int cluster = 1;
 

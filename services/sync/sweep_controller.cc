@@ -130,8 +130,7 @@ void SweepController::on_request(const SweepRequest& m) {
     if (!std::isfinite(p)) return refuse("a pan is not a finite number");
   if (!std::isfinite(m.tilt_init_rad) || !std::isfinite(m.tilt_end_rad) || !std::isfinite(m.tilt_inc_rad))
     return refuse("tilt_init/tilt_end/tilt_inc must be finite");
-  if (!(m.tilt_inc_rad > 0) || m.tilt_inc_rad > 10 * kDeg)
-    return refuse("tilt_inc must be in (0, 10] degrees");
+  if (!(m.tilt_inc_rad > 0) || m.tilt_inc_rad > 10 * kDeg) return refuse("tilt_inc must be in (0, 10] degrees");
   if (std::fabs(m.tilt_end_rad - m.tilt_init_rad) < 1e-6) return refuse("tilt_init equals tilt_end");
   request_ = m;
   pans_ = pans;
@@ -139,8 +138,8 @@ void SweepController::on_request(const SweepRequest& m) {
   request_scans_ = 0;
   progress_ = 0;
   cb_.count("sweep_requests", 1);
-  log_info("sweep request " + std::to_string(m.request_id) + " from '" + m.sender + "': " +
-           std::to_string(pans.size()) + " pan(s)");
+  log_info("sweep request " + std::to_string(m.request_id) + " from '" + m.sender +
+           "': " + std::to_string(pans.size()) + " pan(s)");
   start_pan(cb_.wall_clock());
 }
 
@@ -246,13 +245,13 @@ void SweepController::check_timeouts(int64_t now) {
   if (state_ == SweepPhase::kMovingToStart) {
     const auto& s = last_state_;
     const bool there = std::fabs(s.pan_rad - pans_[pan_index_]) <= opt_.position_tolerance &&
-                       std::fabs(s.tilt_rad - request_.tilt_init_rad) <= opt_.position_tolerance &&
-                       !s.moving && s.utime > goto_wall_;
+                       std::fabs(s.tilt_rad - request_.tilt_init_rad) <= opt_.position_tolerance && !s.moving &&
+                       s.utime > goto_wall_;
     if (!there) {
       if (since(goto_wall_) > opt_.goto_timeout_s)
-        fail_sweep("the PTU did not reach the start (pan " + std::to_string(pans_[pan_index_] / kDeg) +
-                   ", tilt " + std::to_string(request_.tilt_init_rad / kDeg) + " deg) in " +
-                   std::to_string(opt_.goto_timeout_s) + " s");
+        fail_sweep("the PTU did not reach the start (pan " + std::to_string(pans_[pan_index_] / kDeg) + ", tilt " +
+                   std::to_string(request_.tilt_init_rad / kDeg) + " deg) in " + std::to_string(opt_.goto_timeout_s) +
+                   " s");
       return;
     }
     if (last_scan_wall_ == 0 || since(last_scan_wall_) > opt_.laser_timeout_s || !(scan_period_s_ > 0))
@@ -263,8 +262,8 @@ void SweepController::check_timeouts(int64_t now) {
     sweep_request_cmd_ = send_move(kAxisTilt, 0, request_.tilt_end_rad, v);
     state_ = SweepPhase::kSweeping;
     phase_wall_ = now;
-    log_info("sweep " + std::to_string(sweep_id_) + ": tilt " + std::to_string(request_.tilt_init_rad / kDeg) +
-             " -> " + std::to_string(request_.tilt_end_rad / kDeg) + " deg at " + std::to_string(v / kDeg) +
+    log_info("sweep " + std::to_string(sweep_id_) + ": tilt " + std::to_string(request_.tilt_init_rad / kDeg) + " -> " +
+             std::to_string(request_.tilt_end_rad / kDeg) + " deg at " + std::to_string(v / kDeg) +
              " deg/s (f = " + std::to_string(1.0 / scan_period_s_) + " Hz)");
     publish_status(SweepPhase::kSweeping);
     return;

@@ -23,12 +23,12 @@
 namespace tiltmap::sync {
 
 struct SweepOptions {
-  double pan_init = 0;                                                  // rad, a request without pans
-  double goto_speed = 30 * M_PI / 180;                                  // rad/s
-  double position_tolerance = 0.2 * M_PI / 180;                         // rad, "at the start"
+  double pan_init = 0;                           // rad, a request without pans
+  double goto_speed = 30 * M_PI / 180;           // rad/s
+  double position_tolerance = 0.2 * M_PI / 180;  // rad, "at the start"
   double goto_timeout_s = 30, state_timeout_s = 2, laser_timeout_s = 1.5, start_timeout_s = 3;
-  std::string sweep_state_file;      // the request under way is written here (empty: nowhere)
-  int64_t command_id_base = 0;       // our PTU_COMMANDs' request ids: this + 1, + 2, ...
+  std::string sweep_state_file;  // the request under way is written here (empty: nowhere)
+  int64_t command_id_base = 0;   // our PTU_COMMANDs' request ids: this + 1, + 2, ...
 };
 
 // The states of a sweep_status_t (same values).
@@ -36,23 +36,23 @@ enum class SweepPhase : int8_t { kIdle = 0, kMovingToStart = 1, kSweeping = 2, k
 
 // A PTU_COMMAND MOVE_ABSOLUTE of the axes given (pan and/or tilt bits, inputs.h).
 struct PtuMove {
-  int64_t utime = 0;                   // wall clock
+  int64_t utime = 0;  // wall clock
   int64_t request_id = 0;
   int axes = 0;
-  double pan = 0, tilt = 0;            // rad
-  double pan_speed_rad_s = 0, tilt_speed_rad_s = 0;   // 0 for an axis not moved
+  double pan = 0, tilt = 0;                          // rad
+  double pan_speed_rad_s = 0, tilt_speed_rad_s = 0;  // 0 for an axis not moved
 };
 
 // A SWEEP_STATUS.
 struct SweepStatus {
-  int64_t utime = 0;                   // wall clock
+  int64_t utime = 0;  // wall clock
   int64_t request_id = 0;
   int64_t sweep_id = -1;
   SweepPhase state = SweepPhase::kIdle;
   int32_t pan_index = 0, npans = 0;
-  float progress = 0;                  // 0..1 over the whole request
-  int32_t scans = 0;                   // scans placed so far in this request
-  std::string message;                 // the reason, when FAILED
+  float progress = 0;   // 0..1 over the whole request
+  int32_t scans = 0;    // scans placed so far in this request
+  std::string message;  // the reason, when FAILED
 };
 
 class SweepController {
@@ -61,7 +61,7 @@ class SweepController {
     std::function<void(const PtuMove&)> send_move;
     std::function<void(const SweepStatus&)> publish_status;
     std::function<void(const std::string& counter, int64_t n)> count;
-    std::function<int64_t()> wall_clock;   // µs
+    std::function<int64_t()> wall_clock;  // µs
   };
   SweepController(const SweepOptions& options, Callbacks callbacks);
 
@@ -100,7 +100,7 @@ class SweepController {
 
   SweepOptions opt_;
   Callbacks cb_;
-  SweepPhase state_ = SweepPhase::kIdle;   // kIdle, kMovingToStart or kSweeping
+  SweepPhase state_ = SweepPhase::kIdle;  // kIdle, kMovingToStart or kSweeping
   SweepRequest request_;
   std::vector<double> pans_;
   int pan_index_ = 0;
@@ -113,8 +113,8 @@ class SweepController {
   float progress_ = 0;
   std::deque<SweepWindow> windows_;
   int64_t last_state_wall_ = 0, last_scan_wall_ = 0;
-  int64_t last_tick_wall_ = 0;                      // wall time of the last tick (stall detection)
-  static constexpr int64_t kStallUs = 500000;       // a tick comes every 50 ms: a gap this long is a stall
+  int64_t last_tick_wall_ = 0;                 // wall time of the last tick (stall detection)
+  static constexpr int64_t kStallUs = 500000;  // a tick comes every 50 ms: a gap this long is a stall
   PtuState last_state_;
   bool have_state_ = false;
   double scan_period_s_ = 0;

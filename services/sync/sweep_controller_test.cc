@@ -1,5 +1,8 @@
 #include "sweep_controller.h"
 
+#include <gtest/gtest.h>
+#include <unistd.h>
+
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -9,17 +12,13 @@
 #include <string>
 #include <vector>
 
-#include <unistd.h>
-
-#include <gtest/gtest.h>
-
 namespace tiltmap::sync {
 namespace {
 
 constexpr double kDeg = M_PI / 180;
 
 struct SweepFixture {
-  int64_t now = 1'000'000'000'000;   // the fake wall clock (µs)
+  int64_t now = 1'000'000'000'000;  // the fake wall clock (µs)
   std::vector<PtuMove> moves;
   std::vector<SweepStatus> statuses;
   std::map<std::string, int64_t> counters;
@@ -59,8 +58,7 @@ struct SweepFixture {
   }
   // The tilt's move for `cmd`, as the queue records it: from the start at cmd's speed.
   AxisMove tilt_move(const PtuMove& cmd, double from, int64_t t0) const {
-    return AxisMove{t0, cmd.request_id,
-                    TiltProfile({from, cmd.tilt, cmd.tilt_speed_rad_s, 10 * kDeg, 50 * kDeg, 0})};
+    return AxisMove{t0, cmd.request_id, TiltProfile({from, cmd.tilt, cmd.tilt_speed_rad_s, 10 * kDeg, 50 * kDeg, 0})};
   }
 };
 
@@ -97,7 +95,7 @@ AxisMove reach_start_and_start_tilting(SweepFixture& f, double pan) {
   const PtuMove tilt = f.moves.back();
   EXPECT_EQ(tilt.axes, kAxisTilt);
   EXPECT_DOUBLE_EQ(tilt.tilt, 15 * kDeg);
-  EXPECT_NEAR(tilt.tilt_speed_rad_s, 5 * kDeg, 1e-12);   // 0.5 deg per 0.1 s
+  EXPECT_NEAR(tilt.tilt_speed_rad_s, 5 * kDeg, 1e-12);  // 0.5 deg per 0.1 s
   EXPECT_EQ(tilt.pan_speed_rad_s, 0);
   EXPECT_GT(tilt.request_id, go.request_id);
   // Its PTU_MOTION: the move started 50 ms after the command.
@@ -237,7 +235,7 @@ TEST(SweepController, StoppedMidSweepByTheDevices) {
     f.sweep.on_request(request(12));
     reach_start_and_start_tilting(f, 0.0);
     f.tick();
-    f.now += 5'000'000;   // the process did not run for 5 s
+    f.now += 5'000'000;  // the process did not run for 5 s
     f.tick();
     EXPECT_EQ(f.counter("stalls"), 1);
     EXPECT_EQ(f.sweep.phase(), SweepPhase::kSweeping);

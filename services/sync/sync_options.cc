@@ -47,8 +47,8 @@ SyncOptions SyncOptions::from_config(const Config& c) {
   o.sweep.laser_timeout_s = c.get_double("sync.laser_timeout_s", 1.5);
   o.sweep.start_timeout_s = c.get_double("sync.start_timeout_s", 3.0);
   o.sweep.sweep_state_file = c.get_string("sync.sweep_state_file", "");
-  for (const char* name : {"LASER_SCAN", "PTU_MOTION", "PTU_STATE", "PTU_COMMAND", "ROBOT_POSE",
-                           "SWEEP_REQUEST", "SWEEP_STATUS", "POINTS", "ERRORS"}) {
+  for (const char* name : {"LASER_SCAN", "PTU_MOTION", "PTU_STATE", "PTU_COMMAND", "ROBOT_POSE", "SWEEP_REQUEST",
+                           "SWEEP_STATUS", "POINTS", "ERRORS"}) {
     std::string key = name;
     std::transform(key.begin(), key.end(), key.begin(), ::tolower);
     o.channels[name] = c.get_string("channels." + key, name);

@@ -20,7 +20,7 @@ struct SyncOptions {
   // The configured sweep (tilt_init_angle etc.), rad: read, but a SWEEP_REQUEST carries its own
   // tilts; only its pan (sweep.pan_init) is used, for a request without pans.
   double tilt_init = -45 * M_PI / 180, tilt_end = 15 * M_PI / 180, tilt_inc = 0.5 * M_PI / 180;
-  std::map<std::string, std::string> channels;   // message name (LASER_SCAN ...) -> channel
+  std::map<std::string, std::string> channels;  // message name (LASER_SCAN ...) -> channel
 
   // Throws ConfigError for a bad value, and for a calibration file that does not read whole.
   static SyncOptions from_config(const Config& c);

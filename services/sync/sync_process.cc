@@ -1,12 +1,11 @@
 #include "sync_process.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <string>
-
-#include <unistd.h>
-
 #include <tiltmap_lcm/point_cloud_t.hpp>
 #include <tiltmap_lcm/sweep_status_t.hpp>
 
@@ -38,9 +37,10 @@ SweepOptions with_command_ids(SweepOptions o) {
 SyncProcess::SyncProcess(Service& svc, const SyncOptions& opt)
     : svc_(svc),
       opt_(opt),
-      queue_(opt.mount, opt.converter, opt.initial_pose, opt.queue,
-             [this](const std::string& c, int64_t n) { svc_.heartbeat().count(c, n); },
-             [this](const PlacedScan& p) { publish_points(p); }),
+      queue_(
+          opt.mount, opt.converter, opt.initial_pose, opt.queue,
+          [this](const std::string& c, int64_t n) { svc_.heartbeat().count(c, n); },
+          [this](const PlacedScan& p) { publish_points(p); }),
       sweep_(with_command_ids(opt.sweep),
              SweepController::Callbacks{[this](const PtuMove& m) { send_move(m); },
                                         [this](const SweepStatus& s) { publish_status(s); },
@@ -139,8 +139,7 @@ void SyncProcess::on_command(const tiltmap_lcm::ptu_command_t& m) {
   PtuCommand c;
   c.utime = m.utime;
   c.request_id = m.request_id;
-  if (m.kind == ptu_command_t::MOVE_ABSOLUTE || m.kind == ptu_command_t::MOVE_RELATIVE ||
-      m.kind == ptu_command_t::HALT)
+  if (m.kind == ptu_command_t::MOVE_ABSOLUTE || m.kind == ptu_command_t::MOVE_RELATIVE || m.kind == ptu_command_t::HALT)
     c.kind = PtuCommand::Kind::kMove;
   else if (m.kind == ptu_command_t::SET_SPEED)
     c.kind = PtuCommand::Kind::kSetSpeed;
@@ -194,8 +193,7 @@ void SyncProcess::publish_points(const PlacedScan& p) {
   const size_t no = buf.norigins();
   out.norigins = static_cast<int32_t>(no);
   out.origins.resize(no);
-  for (size_t i = 0; i < no; ++i)
-    out.origins[i] = {buf.origins[3 * i], buf.origins[3 * i + 1], buf.origins[3 * i + 2]};
+  for (size_t i = 0; i < no; ++i) out.origins[i] = {buf.origins[3 * i], buf.origins[3 * i + 1], buf.origins[3 * i + 2]};
   svc_.lcm().publish(opt_.ch("POINTS"), &out);
   auto& hb = svc_.heartbeat();
   hb.count("scans_out");

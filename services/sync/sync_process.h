@@ -6,8 +6,6 @@
 #pragma once
 #include <cstddef>
 #include <cstdint>
-#include <vector>
-
 #include <tiltmap_lcm/error_t.hpp>
 #include <tiltmap_lcm/laser_scan_t.hpp>
 #include <tiltmap_lcm/pose2d_t.hpp>
@@ -15,6 +13,7 @@
 #include <tiltmap_lcm/ptu_motion_t.hpp>
 #include <tiltmap_lcm/ptu_state_t.hpp>
 #include <tiltmap_lcm/sweep_request_t.hpp>
+#include <vector>
 
 #include "scan_queue.h"
 #include "sweep_controller.h"

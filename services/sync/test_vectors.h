@@ -35,8 +35,6 @@ inline std::vector<Case> load_cases_from(const std::string& path) {
   return cases;
 }
 
-inline std::vector<Case> load_cases(const std::string& file) {
-  return load_cases_from(vectors_dir() + "/" + file);
-}
+inline std::vector<Case> load_cases(const std::string& file) { return load_cases_from(vectors_dir() + "/" + file); }
 
 }  // namespace tiltmap::sync::testing

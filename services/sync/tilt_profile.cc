@@ -79,7 +79,11 @@ double TiltProfile::position(double tau) const {
 }
 
 bool TiltProfile::quadratic_over(double tau_a, double tau_b, double c[3]) const {
-  auto constant = [&](double p) { c[0] = p; c[1] = c[2] = 0; return true; };
+  auto constant = [&](double p) {
+    c[0] = p;
+    c[1] = c[2] = 0;
+    return true;
+  };
   if (!(tau_b > 0)) return constant(p_.from);
   if (tau_a >= duration_ || nseg_ == 0) return constant(p_.to);
   if (!(tau_a > 0) || tau_b >= duration_) return false;

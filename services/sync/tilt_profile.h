@@ -18,11 +18,11 @@
 namespace tiltmap::sync {
 
 struct MoveParams {
-  double from = 0, to = 0;      // rad (or any unit, consistently)
-  double speed = 0;             // programmed speed v > 0
-  double base_speed = 0;        // vb >= 0
-  double accel = 0;             // a > 0 (<= 0: instantaneous speed changes)
-  double start_speed = 0;       // along the new direction; negative: moving away from `to`
+  double from = 0, to = 0;  // rad (or any unit, consistently)
+  double speed = 0;         // programmed speed v > 0
+  double base_speed = 0;    // vb >= 0
+  double accel = 0;         // a > 0 (<= 0: instantaneous speed changes)
+  double start_speed = 0;   // along the new direction; negative: moving away from `to`
 };
 
 class TiltProfile {
@@ -49,7 +49,7 @@ class TiltProfile {
     double t = 0, d = 0, w = 0, acc = 0;
   };
   MoveParams p_;
-  double dir_ = 1;              // s = sign(to - from)
+  double dir_ = 1;  // s = sign(to - from)
   double duration_ = 0;
   std::array<Segment, 6> seg_{};
   int nseg_ = 0;

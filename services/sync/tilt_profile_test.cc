@@ -1,8 +1,8 @@
 #include "tilt_profile.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "axis_history.h"
 #include "test_vectors.h"
@@ -22,8 +22,8 @@ TEST(TiltProfile, MatchesSharedVectors) {
     p.accel = c["a"][0];
     TiltProfile prof(p);
     EXPECT_NEAR(prof.position(c["tau"][0]), c["tilt"][0], 1e-6)
-        << "init " << p.from << " end " << p.to << " v " << p.speed << " vb " << p.base_speed
-        << " a " << p.accel << " tau " << c["tau"][0];
+        << "init " << p.from << " end " << p.to << " v " << p.speed << " vb " << p.base_speed << " a " << p.accel
+        << " tau " << c["tau"][0];
   }
 }
 
@@ -105,9 +105,9 @@ TEST(AxisHistory, MoveReplacedInItsMiddle) {
   // 2 s in (at -35 deg, 5 deg/s), replaced by a move to 15 at 30 deg/s.
   AxisMove second{3'000'000, 2, TiltProfile({-35, 15, 30, 10, 50, 5})};
   h.add_move(second);
-  EXPECT_DOUBLE_EQ(h.position(0, 0.5), -45);          // before the first move: at rest
-  EXPECT_NEAR(h.position(1'000'000, 1.0), -40, 1e-12); // first move
-  EXPECT_NEAR(h.position(3'000'000, 0.4), -27, 1e-12); // second: -35 + 8
+  EXPECT_DOUBLE_EQ(h.position(0, 0.5), -45);            // before the first move: at rest
+  EXPECT_NEAR(h.position(1'000'000, 1.0), -40, 1e-12);  // first move
+  EXPECT_NEAR(h.position(3'000'000, 0.4), -27, 1e-12);  // second: -35 + 8
   AxisHistory::Cursor c(h, 900'000);
   EXPECT_DOUBLE_EQ(c.position(0.05), -45);
   EXPECT_NEAR(c.position(1.1), -40, 1e-12);
@@ -169,8 +169,8 @@ TEST(TiltProfile, MatchesThePtuDriversSharedModel) {
     TiltProfile p({c["from"][0], c["to"][0], c["v"][0], c["vb"][0], c["a"][0], c["u0"][0]});
     EXPECT_NEAR(p.duration(), c["duration"][0], 1e-9);
     EXPECT_NEAR(p.position(c["tau"][0]), c["pos"][0], 1e-9)
-        << "from " << c["from"][0] << " to " << c["to"][0] << " v " << c["v"][0] << " vb " << c["vb"][0]
-        << " a " << c["a"][0] << " u0 " << c["u0"][0] << " tau " << c["tau"][0];
+        << "from " << c["from"][0] << " to " << c["to"][0] << " v " << c["v"][0] << " vb " << c["vb"][0] << " a "
+        << c["a"][0] << " u0 " << c["u0"][0] << " tau " << c["tau"][0];
   }
 }
 

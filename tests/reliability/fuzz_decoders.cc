@@ -13,6 +13,11 @@
 // is a crash in any service that decodes that type without a try/catch (LCM's typed subscribe
 // has none).  The sanitizers abort the process on memory errors or undefined behaviour.
 // Exit code: 0 when no exception escaped, 1 otherwise (the report reads the lines either way).
+#include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -23,13 +28,6 @@
 #include <limits>
 #include <random>
 #include <string>
-#include <vector>
-
-#include <fcntl.h>
-#include <sys/mman.h>
-#include <sys/wait.h>
-#include <unistd.h>
-
 #include <tiltmap_lcm/error_t.hpp>
 #include <tiltmap_lcm/heartbeat_t.hpp>
 #include <tiltmap_lcm/laser_scan_t.hpp>
@@ -50,6 +48,7 @@
 #include <tiltmap_lcm/sim_scan_truth_t.hpp>
 #include <tiltmap_lcm/sweep_request_t.hpp>
 #include <tiltmap_lcm/sweep_status_t.hpp>
+#include <vector>
 
 #include "tiltmap/snapshot.h"
 #include "tiltmap/zlib_codec.h"
@@ -76,10 +75,9 @@ std::string hex(const Bytes& b, size_t limit = 96) {
   return s;
 }
 
-const uint32_t kLies[] = {0x00000000u, 0x00000001u, 0x00000002u, 0x00000010u, 0x000002AAu,
-                          0x7FFFFFFFu, 0x80000000u, 0xFFFFFFFFu, 0xFFFFFFFEu, 0x00010000u,
-                          0x7FC00000u /*NaN*/,  0x7F800000u /*Inf*/, 0xFF800000u /*-Inf*/,
-                          0x00100000u, 0x04000000u};
+const uint32_t kLies[] = {0x00000000u,         0x00000001u,         0x00000002u,          0x00000010u, 0x000002AAu,
+                          0x7FFFFFFFu,         0x80000000u,         0xFFFFFFFFu,          0xFFFFFFFEu, 0x00010000u,
+                          0x7FC00000u /*NaN*/, 0x7F800000u /*Inf*/, 0xFF800000u /*-Inf*/, 0x00100000u, 0x04000000u};
 
 // One mutation of `seed` (a valid encoding whose first 8 bytes are the type hash).
 Bytes mutate(const Bytes& seed, std::mt19937_64& rng) {
@@ -358,9 +356,12 @@ int main(int argc, char** argv) {
   std::string log_dir = "/tmp";
   for (int k = 1; k < argc; ++k) {
     std::string a = argv[k];
-    if (a == "--seconds" && k + 1 < argc) seconds = std::atof(argv[++k]);
-    else if (a == "--seed" && k + 1 < argc) seed = std::strtoull(argv[++k], nullptr, 10);
-    else if (a == "--log-dir" && k + 1 < argc) log_dir = argv[++k];
+    if (a == "--seconds" && k + 1 < argc)
+      seconds = std::atof(argv[++k]);
+    else if (a == "--seed" && k + 1 < argc)
+      seed = std::strtoull(argv[++k], nullptr, 10);
+    else if (a == "--log-dir" && k + 1 < argc)
+      log_dir = argv[++k];
     else {
       std::fprintf(stderr, "usage: tiltmap-fuzz-decoders [--seconds S] [--seed N] [--log-dir D]\n");
       return 2;
@@ -407,8 +408,8 @@ int main(int argc, char** argv) {
     size_t cur_len;
     uint8_t cur[1 << 16];
   };
-  auto* sh = static_cast<Shared*>(mmap(nullptr, sizeof(Shared), PROT_READ | PROT_WRITE,
-                                       MAP_SHARED | MAP_ANONYMOUS, -1, 0));
+  auto* sh =
+      static_cast<Shared*>(mmap(nullptr, sizeof(Shared), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0));
   g_current = &sh->cur_len;
   g_current_bytes = sh->cur;
   const auto per_target = std::chrono::duration<double>(seconds / targets.size());

@@ -16,8 +16,6 @@
 // fresh grid the robot's free footprint sits in a ring of unknown cells: --through-unknown lets the
 // path cross unknown cells (services/nav's default), never an obstacle or a drop. Exit code with
 // --once: 0 a path (or no --goal), 1 no path, 3 the grid was refused (2 is a bad command line).
-#include <lcm/lcm-cpp.hpp>
-#include <tiltmap_lcm/nav_grid_t.hpp>
 #include <zlib.h>
 
 #include <algorithm>
@@ -27,10 +25,12 @@
 #include <cstdlib>
 #include <cstring>
 #include <functional>
+#include <lcm/lcm-cpp.hpp>
 #include <limits>
 #include <queue>
 #include <stdexcept>
 #include <string>
+#include <tiltmap_lcm/nav_grid_t.hpp>
 #include <utility>
 #include <vector>
 
@@ -44,7 +44,7 @@ namespace {
 
 const char* const CLASS_NAMES[4] = {"unknown", "free", "obstacle", "negative_obstacle"};
 const char* const STATUS_NAMES[4] = {"OK", "NO_POSE", "NO_GROUND", "OFF_MAP"};
-const long MAX_CELLS = 16L << 20;  // a bound on width * height: a message cannot make us allocate more
+const long MAX_CELLS = 16L << 20;                  // a bound on width * height: a message cannot make us allocate more
 const int8_t ENCODING_RAW = 0, ENCODING_ZLIB = 1;  // mls_snapshot_t.RAW / ZLIB
 
 volatile std::sig_atomic_t g_stop = 0;
@@ -105,9 +105,9 @@ void print_summary(const Grid& g) {
   for (int8_t c : g.cls) ++counts[c];  // counted on the raster, the grid itself
   std::string status = STATUS_NAMES[m.status];
   if (!m.status_detail.empty()) status += " (" + m.status_detail + ")";
-  std::printf("NAV_GRID %dx%d cells of %.3f m from (%.3f, %.3f), status %s: %s %ld, %s %ld, %s %ld, %s %ld\n",
-              m.width, m.height, m.resolution_m, m.x_min_m, m.y_min_m, status.c_str(), CLASS_NAMES[0], counts[0],
-              CLASS_NAMES[1], counts[1], CLASS_NAMES[2], counts[2], CLASS_NAMES[3], counts[3]);
+  std::printf("NAV_GRID %dx%d cells of %.3f m from (%.3f, %.3f), status %s: %s %ld, %s %ld, %s %ld, %s %ld\n", m.width,
+              m.height, m.resolution_m, m.x_min_m, m.y_min_m, status.c_str(), CLASS_NAMES[0], counts[0], CLASS_NAMES[1],
+              counts[1], CLASS_NAMES[2], counts[2], CLASS_NAMES[3], counts[3]);
 }
 
 // A* over the passable cells, 8-connected, a step costing 1 or sqrt(2) cells, the octile distance as
@@ -190,8 +190,8 @@ bool plan(const Grid& g, const Point* start_arg, Point goal, bool through_unknow
   }
   const std::vector<int> path = shortest_path(g, passable, ends[0], ends[1]);
   if (path.empty()) {
-    std::printf("no path: the goal (%.3f, %.3f) is unreachable from the start (%.3f, %.3f) over %s\n", goal.x,
-                goal.y, start.x, start.y, over);
+    std::printf("no path: the goal (%.3f, %.3f) is unreachable from the start (%.3f, %.3f) over %s\n", goal.x, goal.y,
+                start.x, start.y, over);
     return false;
   }
   auto centre = [&](int cell) {

@@ -78,8 +78,10 @@ int run(int argc, char** argv) {
     const auto& p = points[k];
     octomap::OcTreeKey key;
     if (!tree.coordToKeyChecked(p.x, p.y, p.z, key) || !tree.coordToKeyChecked(p.vx, p.vy, p.vz, key)) {
-      std::fprintf(stderr, "tiltmap-octomap-export: %s: point %zu (%g %g %g from %g %g %g) is outside the "
-                   "tree's range at %g m resolution\n", in.c_str(), k, p.x, p.y, p.z, p.vx, p.vy, p.vz, resolution);
+      std::fprintf(stderr,
+                   "tiltmap-octomap-export: %s: point %zu (%g %g %g from %g %g %g) is outside the "
+                   "tree's range at %g m resolution\n",
+                   in.c_str(), k, p.x, p.y, p.z, p.vx, p.vy, p.vz, resolution);
       return 2;
     }
     longest = std::max(longest, std::hypot(p.x - p.vx, p.y - p.vy, p.z - p.vz));
@@ -95,7 +97,8 @@ int run(int argc, char** argv) {
     cloud.clear();
     size_t e = k;
     for (; e < points.size() && points[e].vx == o.vx && points[e].vy == o.vy && points[e].vz == o.vz; ++e)
-      cloud.push_back(static_cast<float>(points[e].x), static_cast<float>(points[e].y), static_cast<float>(points[e].z));
+      cloud.push_back(static_cast<float>(points[e].x), static_cast<float>(points[e].y),
+                      static_cast<float>(points[e].z));
     tree.insertPointCloud(cloud, octomap::point3d(o.vx, o.vy, o.vz), range, /*lazy_eval=*/true);
     ++scans;
     k = e;
@@ -111,9 +114,10 @@ int run(int argc, char** argv) {
   size_t occupied = 0;
   for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it)
     if (tree.isNodeOccupied(*it)) ++occupied;
-  std::printf("tiltmap-octomap-export: %zu points, %zu scans, resolution %g m, max range %g m: "
-              "%zu leaves (%zu occupied) -> %s\n", points.size(), scans, resolution, range,
-              tree.getNumLeafNodes(), occupied, out.c_str());
+  std::printf(
+      "tiltmap-octomap-export: %zu points, %zu scans, resolution %g m, max range %g m: "
+      "%zu leaves (%zu occupied) -> %s\n",
+      points.size(), scans, resolution, range, tree.getNumLeafNodes(), occupied, out.c_str());
   return 0;
 }
 

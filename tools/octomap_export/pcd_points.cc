@@ -23,9 +23,9 @@ const char* const kColumns[6] = {"x", "y", "z", "vp_x", "vp_y", "vp_z"};
 
 struct Field {
   std::string name;
-  int size = 0;    // bytes of one value
-  char type = 0;   // F, I or U
-  int count = 1;   // values per point
+  int size = 0;       // bytes of one value
+  char type = 0;      // F, I or U
+  int count = 1;      // values per point
   size_t offset = 0;  // bytes from the start of a binary record; index of the first value in ASCII
 };
 
@@ -40,7 +40,8 @@ std::vector<std::string> split(const std::string& line) {
 // A word of the file as it may appear in a message: non-printable bytes as '?', at most 40 of them.
 std::string shown(const std::string& word) {
   std::string out = word.substr(0, 40);
-  for (char& c : out) if (!std::isprint(static_cast<unsigned char>(c))) c = '?';
+  for (char& c : out)
+    if (!std::isprint(static_cast<unsigned char>(c))) c = '?';
   return word.size() > 40 ? out + "..." : out;
 }
 
@@ -56,8 +57,7 @@ std::string upper(std::string s) {
 }
 
 // A whole decimal integer in [lo, hi], or a PcdError naming the header key.
-long long to_int(const std::string& word, const std::string& key, long long lo, long long hi,
-                 const std::string& name) {
+long long to_int(const std::string& word, const std::string& key, long long lo, long long hi, const std::string& name) {
   errno = 0;
   char* end = nullptr;
   const long long v = std::strtoll(word.c_str(), &end, 10);
@@ -112,8 +112,8 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
   const auto& names = header["FIELDS"];
   const auto& sizes = header["SIZE"];
   const auto& types = header["TYPE"];
-  const std::vector<std::string> counts = header.count("COUNT") ? header["COUNT"]
-                                                                 : std::vector<std::string>(names.size(), "1");
+  const std::vector<std::string> counts =
+      header.count("COUNT") ? header["COUNT"] : std::vector<std::string>(names.size(), "1");
   if (sizes.size() != names.size() || types.size() != names.size() || counts.size() != names.size())
     throw PcdError(name + ": FIELDS, SIZE, TYPE and COUNT name different numbers of fields");
 
@@ -127,7 +127,9 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
     f.count = static_cast<int>(to_int(counts[k], "COUNT", 1, 1 << 20, name));
     const bool ok = (f.type == 'F' && (f.size == 4 || f.size == 8)) ||
                     ((f.type == 'I' || f.type == 'U') && (f.size == 1 || f.size == 2 || f.size == 4 || f.size == 8));
-    if (!ok) throw PcdError(name + ": field '" + shown(f.name) + "' has an invalid TYPE " + shown(types[k]) + " / SIZE " + shown(sizes[k]));
+    if (!ok)
+      throw PcdError(name + ": field '" + shown(f.name) + "' has an invalid TYPE " + shown(types[k]) + " / SIZE " +
+                     shown(sizes[k]));
     f.offset = record;
     record += static_cast<size_t>(f.size) * f.count;
     values += f.count;
@@ -163,7 +165,8 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
     if (header["POINTS"].size() != 1) throw PcdError(name + ": POINTS takes one value");
     const long long p = to_int(header["POINTS"][0], "POINTS", 0, kMaxPoints, name);
     if (npoints >= 0 && p != npoints)
-      throw PcdError(name + ": POINTS " + std::to_string(p) + " disagrees with WIDTH x HEIGHT " + std::to_string(npoints));
+      throw PcdError(name + ": POINTS " + std::to_string(p) + " disagrees with WIDTH x HEIGHT " +
+                     std::to_string(npoints));
     npoints = p;
   }
   if (npoints < 0) throw PcdError(name + ": header has neither POINTS nor WIDTH");
@@ -175,8 +178,8 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
   if (mode == "binary") {
     const size_t avail = data.size() - pos;
     if (n > 0 && (record == 0 || n > avail / record))
-      throw PcdError(name + ": truncated binary data: " + std::to_string(avail) + " bytes for " +
-                     std::to_string(n) + " points of " + std::to_string(record) + " bytes");
+      throw PcdError(name + ": truncated binary data: " + std::to_string(avail) + " bytes for " + std::to_string(n) +
+                     " points of " + std::to_string(record) + " bytes");
     out.resize(n);
     const char* base = data.data() + pos;
     for (size_t k = 0; k < n; ++k) {
@@ -191,7 +194,8 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
     {
       size_t at = 0;
       for (const auto& f : fields) {
-        for (int c = 0; c < 6; ++c) if (&f == col[c]) index[c] = at;
+        for (int c = 0; c < 6; ++c)
+          if (&f == col[c]) index[c] = at;
         at += f.count;
       }
     }
@@ -213,14 +217,17 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
         const std::string& w = words[index[c]];
         char* e = nullptr;
         v[c] = std::strtod(w.c_str(), &e);
-        if (*e != '\0') throw PcdError(name + ": ASCII point " + std::to_string(out.size()) + ": '" + shown(w) + "' is not a number");
+        if (*e != '\0')
+          throw PcdError(name + ": ASCII point " + std::to_string(out.size()) + ": '" + shown(w) + "' is not a number");
       }
       out.push_back({v[0], v[1], v[2], v[3], v[4], v[5]});
     }
     if (out.size() != n)
-      throw PcdError(name + ": truncated ASCII data: " + std::to_string(out.size()) + " of " + std::to_string(n) + " points");
+      throw PcdError(name + ": truncated ASCII data: " + std::to_string(out.size()) + " of " + std::to_string(n) +
+                     " points");
   } else if (mode == "binary_compressed") {
-    throw PcdError(name + ": DATA binary_compressed is not supported here "
+    throw PcdError(name +
+                   ": DATA binary_compressed is not supported here "
                    "(pcl_convert_pcd_ascii_binary IN OUT 1 makes it binary)");
   } else {
     throw PcdError(name + ": unknown DATA mode '" + shown(mode) + "' (ascii or binary)");
@@ -229,7 +236,8 @@ std::vector<PointWithViewpoint> parse_pcd_with_viewpoints(const std::string& dat
     const auto& p = out[k];
     if (!(std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.z) && std::isfinite(p.vx) &&
           std::isfinite(p.vy) && std::isfinite(p.vz)))
-      throw PcdError(name + ": point " + std::to_string(k) + " has a non-finite coordinate or viewpoint "
+      throw PcdError(name + ": point " + std::to_string(k) +
+                     " has a non-finite coordinate or viewpoint "
                      "(NaN/inf points cannot be rays)");
   }
   return out;

@@ -1,10 +1,6 @@
 // tiltmap-rawlog-to-pcd RAWLOG OUT_PREFIX [--decimate N]
 // Writes OUT_PREFIX_<k>.pcd for the k-th 3D observation of an MRPT rawlog: the points in the
 // robot frame (the observation's sensorPose applied), VIEWPOINT = the sensor's position.
-#include <cstdio>
-#include <cstdlib>
-#include <string>
-
 #include <mrpt/io/CFileGZInputStream.h>
 #include <mrpt/maps/CSimplePointsMap.h>
 #include <mrpt/obs/CObservation3DRangeScan.h>
@@ -13,26 +9,34 @@
 #include <mrpt/obs/T3DPointsProjectionParams.h>
 #include <mrpt/serialization/CArchive.h>
 
+#include <cstdio>
+#include <cstdlib>
+#include <string>
+
 using namespace mrpt;
 
 static void write_pcd(const std::string& path, const maps::CSimplePointsMap& pts, const poses::CPose3D& sensor,
                       int decimate) {
   FILE* f = std::fopen(path.c_str(), "w");
-  if (!f) { std::perror(path.c_str()); std::exit(1); }
+  if (!f) {
+    std::perror(path.c_str());
+    std::exit(1);
+  }
   size_t n = 0;
   for (size_t k = 0; k < pts.size(); k += decimate) ++n;
-  std::fprintf(f, "# .PCD v0.7 - from an MRPT rawlog by tiltmap-rawlog-to-pcd\nVERSION 0.7\nFIELDS x y z\n"
-                  "SIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH %zu\nHEIGHT 1\nVIEWPOINT %.6f %.6f %.6f 1 0 0 0\n"
-                  "POINTS %zu\nDATA ascii\n", n, sensor.x(), sensor.y(), sensor.z(), n);
+  std::fprintf(f,
+               "# .PCD v0.7 - from an MRPT rawlog by tiltmap-rawlog-to-pcd\nVERSION 0.7\nFIELDS x y z\n"
+               "SIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH %zu\nHEIGHT 1\nVIEWPOINT %.6f %.6f %.6f 1 0 0 0\n"
+               "POINTS %zu\nDATA ascii\n",
+               n, sensor.x(), sensor.y(), sensor.z(), n);
   for (size_t k = 0; k < pts.size(); k += decimate) {
     float x, y, z;
     pts.getPoint(k, x, y, z);
     std::fprintf(f, "%.4f %.4f %.4f\n", x, y, z);
   }
   std::fclose(f);
-  std::printf("%s: %zu points, sensor at (%.3f, %.3f, %.3f) ypr (%.1f, %.1f, %.1f) deg\n", path.c_str(), n,
-              sensor.x(), sensor.y(), sensor.z(), RAD2DEG(sensor.yaw()), RAD2DEG(sensor.pitch()),
-              RAD2DEG(sensor.roll()));
+  std::printf("%s: %zu points, sensor at (%.3f, %.3f, %.3f) ypr (%.1f, %.1f, %.1f) deg\n", path.c_str(), n, sensor.x(),
+              sensor.y(), sensor.z(), RAD2DEG(sensor.yaw()), RAD2DEG(sensor.pitch()), RAD2DEG(sensor.roll()));
 }
 
 int main(int argc, char** argv) {

@@ -77,7 +77,7 @@ class Config {
     std::string text;    // the TOML value text
     std::string origin;  // the file it came from, or the command-line argument ("--set k=v")
   };
-  struct Known;          // the declared keys, shared by copies
+  struct Known;                          // the declared keys, shared by copies
   std::map<std::string, Value> values_;  // flattened dotted key -> value
   std::shared_ptr<Known> known_;
   std::vector<std::string> positional_;

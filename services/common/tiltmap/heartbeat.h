@@ -1,10 +1,9 @@
 // Named counters and the once-a-second heartbeat_t every service publishes (docs/design.md §2).
 #pragma once
 #include <cstdint>
+#include <lcm/lcm-cpp.hpp>
 #include <map>
 #include <string>
-
-#include <lcm/lcm-cpp.hpp>
 
 namespace tiltmap {
 

@@ -14,11 +14,10 @@
 #include <cstdint>
 #include <exception>
 #include <functional>
+#include <lcm/lcm-cpp.hpp>
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <lcm/lcm-cpp.hpp>
 
 #include "tiltmap/config.h"
 #include "tiltmap/heartbeat.h"
@@ -59,7 +58,8 @@ class Service {
                          void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, const T*), C* obj,
                          int queue_capacity = 0) {
     subscribe_decoded<T>(
-        channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
+        channel,
+        [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
         queue_capacity);
   }
   template <class T, class C>
@@ -67,7 +67,8 @@ class Service {
                          void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, T*), C* obj,
                          int queue_capacity = 0) {
     subscribe_decoded<T>(
-        channel, [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
+        channel,
+        [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
         queue_capacity);
   }
   template <class T, class C>

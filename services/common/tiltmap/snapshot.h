@@ -3,7 +3,6 @@
 #pragma once
 #include <stdexcept>
 #include <string>
-
 #include <tiltmap_lcm/mls_block_list_t.hpp>
 #include <tiltmap_lcm/mls_snapshot_t.hpp>
 
@@ -20,8 +19,7 @@ constexpr int64_t kMaxSnapshotCells = int64_t(1) << 26;
 
 // Fills the envelope's payload, encoding, sizes and nblocks from `body` (the other envelope fields
 // are the caller's).
-void encode_snapshot(const tiltmap_lcm::mls_block_list_t& body, tiltmap_lcm::mls_snapshot_t& out,
-                     bool compress = true);
+void encode_snapshot(const tiltmap_lcm::mls_block_list_t& body, tiltmap_lcm::mls_snapshot_t& out, bool compress = true);
 
 // Inflates and decodes the body and checks that it does not lie: array sizes agree, counts are
 // non-negative, the cell size is positive and finite.  Throws SnapshotError with the reason.
