@@ -13,8 +13,4 @@ set_source_files_properties(projection.cc PROPERTIES COMPILE_OPTIONS "$<$<CONFIG
 add_executable(tiltmap-projection2d main.cc)
 target_link_libraries(tiltmap-projection2d PRIVATE tiltmap_projection2d)
 
-# The office-map benchmark driver (bench/projection2d/run calls it).
-add_executable(tiltmap-projection2d-bench bench_main.cc)
-target_link_libraries(tiltmap-projection2d-bench PRIVATE tiltmap_projection2d)
-
 tiltmap_add_test(projection2d_test projection_test.cc nav_grid_codec_test.cc LIBS tiltmap_projection2d)

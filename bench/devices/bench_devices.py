@@ -1,4 +1,4 @@
-"""Device benchmarks: `python -m tiltmap.devsim.bench [--seconds S]` prints `name: value unit`
+"""Device benchmarks: `bench/devices/run [--seconds S]` (this file) prints `name: value unit`
 lines (run inside tools/netns-run; it re-executes itself there when needed).
 
 - the laser driver's scan-start error against SIM_TRUTH (devsim --ideal plus 50 ppm drift and
@@ -25,7 +25,7 @@ from tiltmap import paths
 
 def laser_timing(bus, work: Path, seconds: float) -> None:
     from tiltmap_lcm import laser_scan_t, sim_scan_truth_t
-    from .testing import spawn_devsim, spawn_laser_driver
+    from tiltmap.devsim.testing import spawn_devsim, spawn_laser_driver
     L = bus.listen({"LASER_SCAN": laser_scan_t, "SIM_TRUTH": sim_scan_truth_t})
     sim, laser, _ = spawn_devsim(bus, work, "--ideal", "--clock-drift-ppm", "50", "--jitter-ms", "2",
                                  ptu=False)
@@ -46,7 +46,7 @@ def laser_timing(bus, work: Path, seconds: float) -> None:
 
 def ptu_tilt(bus, work: Path) -> None:
     from tiltmap_lcm import ptu_command_t, ptu_motion_t, ptu_state_t, sim_scan_truth_t
-    from .testing import (ptu_command, spawn_devsim, spawn_laser_driver, spawn_ptu_driver,
+    from tiltmap.devsim.testing import (ptu_command, spawn_devsim, spawn_laser_driver, spawn_ptu_driver,
                           tilt_formula)
     L = bus.listen({"PTU_MOTION": ptu_motion_t, "PTU_STATE": ptu_state_t, "SIM_TRUTH": sim_scan_truth_t})
     (work / "p").mkdir(exist_ok=True)
@@ -82,7 +82,7 @@ def ptu_tilt(bus, work: Path) -> None:
 def emulator_cost() -> None:
     from tiltmap.laser_driver import scip
     from tiltmap.scene import Scene
-    from .physics import LaserPhysics
+    from tiltmap.devsim.physics import LaserPhysics
     scene = Scene.load(paths.SCENES / "office.json")
     ph = LaserPhysics(scene, lambda t: (np.zeros_like(t), np.full_like(t, -0.5)), 1.0, 0)
     steps = np.arange(44, 726)
@@ -96,7 +96,7 @@ def emulator_cost() -> None:
     t2 = time.perf_counter()
     print(f"devsim_raycast_per_frame: {(t1 - t0) / n * 1e3:.2f} ms")
     print(f"devsim_encode_per_frame: {(t2 - t1) / n * 1e3:.2f} ms")
-    from .direct import sweep_scans
+    from tiltmap.devsim.direct import sweep_scans
     t0 = time.perf_counter()
     k = sum(1 for _ in sweep_scans(scene, -45, 15, 0.5, 0, 1.0, np.random.default_rng(0)))
     print(f"direct_mode_scans_per_s: {k / (time.perf_counter() - t0):.1f} scans/s")
@@ -105,7 +105,7 @@ def emulator_cost() -> None:
 def main() -> int:
     if os.environ.get("TILTMAP_NETNS") != "1":
         os.execv(str(paths.REPO / "tools" / "netns-run"),
-                 [str(paths.REPO / "tools" / "netns-run"), sys.executable, "-m", "tiltmap.devsim.bench",
+                 [str(paths.REPO / "tools" / "netns-run"), sys.executable, str(Path(__file__).resolve()),
                   *sys.argv[1:]])
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)

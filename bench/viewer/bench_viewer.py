@@ -2,7 +2,7 @@
 the software renderer on a ~20 k-block map, and the server's translation of a snapshot of the same
 size into the page's frame.  CPU seconds of this process, so other load does not count.
 
-    .venv/bin/python tools/viewer/bench.py
+    .venv/bin/python bench/viewer/bench_viewer.py
 """
 from __future__ import annotations
 
