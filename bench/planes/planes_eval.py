@@ -22,8 +22,7 @@ def office_map(work: Path, scene: Scene, noise: float) -> tuple[Path, dict, str]
     """The office after one sweep as tiltmap-mls-map builds it (its --replay), else binned."""
     if paths.binary("tiltmap-mls-map").exists():
         from tiltmap import mls_io
-        sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
-        import mls_eval
+        from tiltmap.evaluation import mls_eval
         ck = work / f"office_noise{noise:g}.mlsck"
         # Made again when the map server was rebuilt since (its map of the same sweep may differ).
         if not ck.exists() or ck.stat().st_mtime < paths.binary("tiltmap-mls-map").stat().st_mtime:

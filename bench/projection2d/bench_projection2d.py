@@ -7,7 +7,7 @@ import tempfile
 from pathlib import Path
 
 from tiltmap import paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.scene import Scene
 from tiltmap.snapshot import encode_snapshot
 from tiltmap_lcm import mls_snapshot_t

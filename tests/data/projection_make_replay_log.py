@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from tiltmap import paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.scene import Scene
 from tiltmap.snapshot import encode_snapshot
 from tiltmap.testbus import fresh_url

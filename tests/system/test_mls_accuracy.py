@@ -6,7 +6,6 @@ consistency with all scans and with every 5th held out, and a changing room."""
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +14,7 @@ import pytest
 from tiltmap import mls_io, paths
 from tiltmap.scene import Scene
 
-sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
-import mls_eval  # noqa: E402
+from tiltmap.evaluation import mls_eval
 
 BINARY = Path(os.environ.get("MLS_MAP_BINARY", paths.binary("tiltmap-mls-map")))
 

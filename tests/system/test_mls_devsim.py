@@ -4,7 +4,6 @@ criteria of the map's accuracy tests on what the server publishes."""
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -15,8 +14,7 @@ from tiltmap.scene import Scene
 from tiltmap.snapshot import decode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_request_t, mls_snapshot_t, point_cloud_t
 
-sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
-import mls_eval  # noqa: E402
+from tiltmap.evaluation import mls_eval
 
 BINARY = Path(os.environ.get("MLS_MAP_BINARY", paths.binary("tiltmap-mls-map")))
 

@@ -8,7 +8,6 @@ import os
 import signal
 import struct
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,8 +20,7 @@ from tiltmap.snapshot import decode_snapshot
 from tiltmap_lcm import (error_t, heartbeat_t, mls_request_t, mls_section_t, mls_snapshot_t, point_cloud_t,
                          sweep_status_t)
 
-sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
-import mls_eval  # noqa: E402
+from tiltmap.evaluation import mls_eval
 
 BINARY = Path(os.environ.get("MLS_MAP_BINARY", paths.binary("tiltmap-mls-map")))
 CHANNELS = {"MLS_SNAPSHOT": mls_snapshot_t, "MLS_SECTION": mls_section_t, "ERRORS": error_t,

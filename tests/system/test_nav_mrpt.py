@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from tiltmap import nav_io, paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.scene import Scene
 from tiltmap.snapshot import encode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, nav_path_t, pose2d_t, projection_params_t

@@ -4,7 +4,6 @@ sensor's noise) through `tiltmap-mls-map --replay` (the server's own code path),
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -21,8 +20,7 @@ pytestmark = pytest.mark.skipif(not paths.binary("tiltmap-mls-map").exists(), re
 
 def mls_checkpoint(tmp_path, scene, noise):
     """The map server's map of one simulated sweep of the scene (its --replay), as a checkpoint."""
-    sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
-    import mls_eval  # the map stage's own sweep log writer and replay driver
+    from tiltmap.evaluation import mls_eval  # the map stage's own sweep log writer and replay driver
     _, clouds = mls_eval.sweep_clouds(scene, noise_scale=noise, seed=3)
     log = tmp_path / "sweep.lcmlog"
     mls_eval.write_sweeps_log(log, [clouds])

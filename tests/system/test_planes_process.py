@@ -182,11 +182,9 @@ if __name__ == "__main__":
 def test_robot_pose_enables_the_fan_test(bus, tmp_path):
     """The noisy corridor map holds scan-line fans on the stairs (planes through the sensor): with
     ROBOT_POSE heard they are refused; a bad pose is counted."""
-    import sys
     from tiltmap import mls_io
     from tiltmap_lcm import pose2d_t
-    sys.path.insert(0, str(paths.REPO / "bench" / "mls"))
-    import mls_eval
+    from tiltmap.evaluation import mls_eval
     scene = Scene.load(paths.SCENES / "corridor.json")
     _, clouds = mls_eval.sweep_clouds(scene, noise_scale=1.0, seed=3)
     log = tmp_path / "sweep.lcmlog"

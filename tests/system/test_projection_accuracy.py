@@ -3,7 +3,7 @@ shelf and walls, the corridor's stairs, ≥ 97 % agreement with the class comput
 (confusion matrix printed), the robot size changed at run time, hostile input counted.  The robot's
 pose is the scene's (ROBOT_POSE, as devsim publishes it): the ground is grown from there.  Two
 truths are printed: the single-level one of truth_grid.truth_classes (agreement over every cell,
-unknown ones included, as before) and the reachable one (tiltmap.truth_grid.reachable_truth: over
+unknown ones included, as before) and the reachable one (tiltmap.evaluation.truth_grid.reachable_truth: over
 the cells whose truth is known, away from class boundaries), which must agree on ≥ 97 % too."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from tiltmap import nav_io, paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.scene import Scene
 from tiltmap.snapshot import encode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, pose2d_t, projection_params_t

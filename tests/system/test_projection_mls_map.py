@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from tiltmap import nav_io, paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.scene import Scene, synthetic_sweep
 from tiltmap.snapshot import decode_snapshot
 from tiltmap_lcm import heartbeat_t, mls_request_t, mls_snapshot_t, nav_grid_t, point_cloud_t

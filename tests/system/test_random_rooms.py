@@ -1,7 +1,7 @@
 """The whole pipeline on rooms it was never tuned on: seeded random rooms (tiltmap.rooms, seeds
 0..N-1 with `--rooms N`, 5 in `make test`), each mapped by `./tiltmap run` through the emulated
 devices with exact ranges (one default sweep, −45°..15°), and judged against the scene's geometry
-by tiltmap.judge, never by the stages' own figures.  One table per room is printed (seed, size, h0,
+by tiltmap.evaluation.judge, never by the stages' own figures.  One table per room is printed (seed, size, h0,
 every figure beside its target).
 
 Per room, at the target: MLS upward-surface coverage ≥ 98 %, spurious blocks ≤ 0.5 %, no false
@@ -29,7 +29,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from tiltmap import judge, paths, rooms
+from tiltmap import paths, rooms
+from tiltmap.evaluation import judge
 from tiltmap.scene import Scene
 from tiltmap.testbus import fresh_url
 

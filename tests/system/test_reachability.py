@@ -1,7 +1,7 @@
 """The ground by reachability (docs/design.md §6.2), judged by the scene: the whole pipeline
 (`./tiltmap run`, the simulated devices with the sensor's noise, sync, the map server,
 projection2d) on rooms with ramps, platforms, drops and a floor that is not at z = 0, against
-tiltmap.truth_grid.reachable_truth: the same rule applied to the scene's true surfaces, on the
+tiltmap.evaluation.truth_grid.reachable_truth: the same rule applied to the scene's true surfaces, on the
 cells whose truth the sweep could see and that lie at least max(5 cm, 2σ of the range noise) (the
 cell's whole square) from a class boundary.
 
@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from tiltmap import nav_io, paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.lcmlog import events
 from tiltmap.scene import Scene, sigma_of_range
 from tiltmap_lcm import heartbeat_t, mls_snapshot_t, nav_grid_t, pose2d_t, projection_params_t

@@ -1,7 +1,7 @@
 """Accuracy against the truth: devsim with noise off sweeps office.json through the real laser and
 PTU drivers and sync on the isolated bus.  Every point within 4.5 m must lie on a true surface
 (algorithm 3: RMS <= 3 mm, max <= 10 mm), and every point must be where its own beam hit
-(POINTS matched to devsim's per-beam SIM_TRUTH, tiltmap.judge.points_per_beam: RMS <= 3 mm and
+(POINTS matched to devsim's per-beam SIM_TRUTH, tiltmap.evaluation.judge.points_per_beam: RMS <= 3 mm and
 p99 <= 10 mm in each range band within 4.5 m).
 
 The sweeps run in devsim's default, realistic world (devsim/main.py WORLDS: the laser's clock
@@ -56,7 +56,7 @@ class Sweep:
         return float(np.sqrt(np.mean(self.d2 ** 2)))
 
     def per_beam(self):
-        from tiltmap import judge
+        from tiltmap.evaluation import judge
         return judge.points_per_beam(self.clouds[3], self.scans, self.truths)
 
     def report(self, label: str) -> str:
@@ -112,7 +112,7 @@ def fast(tmp_path_factory) -> Sweep:
 
 
 def assert_per_beam_targets(s: Sweep, max_range: float = 4.5):
-    from tiltmap import judge
+    from tiltmap.evaluation import judge
     ppb = s.per_beam()
     assert ppb.available, ppb.why
     assert ppb.matched >= 0.99 * ppb.points, (ppb.matched, ppb.points)

@@ -1,4 +1,4 @@
-"""The judges of tiltmap.judge on tiny hand-made inputs: a right answer scores at its target, and a
+"""The judges of tiltmap.evaluation.judge on tiny hand-made inputs: a right answer scores at its target, and a
 deliberately wrong map (blocks off their surface, a table top missing, a plane tilted or elsewhere,
 a pit called free, points a few centimetres off their beam, a point given its neighbour's beam)
 is caught, each as a number."""
@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from tiltmap import judge
+from tiltmap.evaluation import judge
 from tiltmap import planes_io as pio
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.nav_io import FREE, NEGATIVE, OBSTACLE
 from tiltmap.scene import Scene, synthetic_sweep
 from tiltmap_lcm import laser_scan_t, point_cloud_t, sim_scan_truth_t

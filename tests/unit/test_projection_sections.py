@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tiltmap import paths
-from tiltmap import truth_grid as tg
+from tiltmap.evaluation import truth_grid as tg
 from tiltmap.commands.section import EMPTY, OCCUPIED, UNKNOWN, horizontal_section, plane_elevation, vertical_section
 from tiltmap.scene import Scene
 from tiltmap_lcm import plane_t

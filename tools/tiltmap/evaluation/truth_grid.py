@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .nav_io import FREE, NEGATIVE, OBSTACLE, UNKNOWN
+from ..nav_io import FREE, NEGATIVE, OBSTACLE, UNKNOWN
 
 
 @dataclass
@@ -254,7 +254,7 @@ def observation_of(body) -> SweepObservation:
 
 def sweep_map(scene, geom: GridGeometry, pans_deg=(0.0,), noise_scale: float = 0.0, seed: int = 0):
     """(scans, observation, synthetic mls_block_list_t) of one sweep per pan of the scene's robot."""
-    from .scene import synthetic_sweep
+    from ..scene import synthetic_sweep
     scans = [s for k, pan in enumerate(pans_deg)
              for s in synthetic_sweep(scene, pan_deg=pan, noise_scale=noise_scale, seed=seed + k)]
     obs = observe(scans, geom)
@@ -548,7 +548,7 @@ def range_margin(scene, geom: GridGeometry, ground: np.ndarray, noise_scale: flo
     """max(5 cm, 2σ of the range noise) per cell, σ at the distance from the sensor to the cell's
     centre at its ground height (0 where it has none), at most the laser's range (nothing farther
     is seen)."""
-    from .scene import MAX_RANGE_M, SENSOR_UP_M, sigma_of_range
+    from ..scene import MAX_RANGE_M, SENSOR_UP_M, sigma_of_range
     gx, gy = geom.centres()
     gz = np.where(np.isfinite(ground), ground, 0.0)
     r = np.sqrt((gx - scene.robot[0]) ** 2 + (gy - scene.robot[1]) ** 2 + (gz - scene.h0 - SENSOR_UP_M) ** 2)
@@ -560,7 +560,7 @@ def reachable_truth(scene, geom: GridGeometry, obs: SweepObservation, robot_size
                     robot: tuple[float, float] | None = None) -> ReachableTruth:
     """The reachable truth of every cell of `geom` (see the module's docstring), with the cells near
     a class boundary marked."""
-    from .scene import MAX_RANGE_M, sigma_of_range
+    from ..scene import MAX_RANGE_M, sigma_of_range
     s = geom.resolution / 2
     worst = max(0.05, 2.0 * noise_scale * float(sigma_of_range(MAX_RANGE_M)))
     pad = int(math.ceil((worst + geom.resolution) / s)) + 1
@@ -614,7 +614,7 @@ def true_hits(scene, points: dict, t: float | None = None, chunk: int = 4096) ->
     measured point when the reading fell short of that (beyond what the sensor reported, the map
     was told nothing).  The noise cannot make the truth see into a solid, and a short reading does
     not make it see farther than the sensor said."""
-    from .scene import MAX_RANGE_M
+    from ..scene import MAX_RANGE_M
     o = np.asarray(points["origin"], float)
     d = np.asarray(points["xyz"], float) - o
     measured = np.linalg.norm(d, axis=1)

@@ -45,11 +45,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import mls_io, paths
+from .. import mls_io, paths
 from . import truth_grid as tg
-from .nav_io import FREE, NEGATIVE, OBSTACLE, read_nav_files
-from .rooms import separated
-from .scene import MAX_RANGE_M, MIN_RANGE_M, STEPS_PER_REV, Scene, sigma_of_range
+from ..nav_io import FREE, NEGATIVE, OBSTACLE, read_nav_files
+from ..rooms import separated
+from ..scene import MAX_RANGE_M, MIN_RANGE_M, STEPS_PER_REV, Scene, sigma_of_range
 
 # Targets (the issue's): figures beside them in every table
 POINTS_RMS_MM = 3.0
@@ -86,8 +86,8 @@ def mls_geometry(log: Path) -> tuple[float, tuple[float, float]]:
     the same in every snapshot of a run)."""
     from tiltmap_lcm import mls_snapshot_t
 
-    from .lcmlog import events
-    from .snapshot import decode_snapshot
+    from ..lcmlog import events
+    from ..snapshot import decode_snapshot
     last = None
     for e in events(log, {"MLS_SNAPSHOT"}):
         last = e.data
@@ -348,7 +348,7 @@ def _overlaps(plane: dict, face, margin: float = 0.05) -> bool:
 
 def plane_matches(plane: dict, face, max_angle_deg: float = PLANE_ANGLE_DEG,
                   max_offset_m: float = PLANE_OFFSET_M) -> tuple[bool, float, float]:
-    from .planes_io import plane_face_errors
+    from ..planes_io import plane_face_errors
     angle, offset = plane_face_errors(plane, face)
     return (angle <= max_angle_deg and offset <= max_offset_m and _overlaps(plane, face)), angle, offset
 
@@ -374,7 +374,7 @@ def judge_planes(scene: Scene, hits: Hits, planes: list[dict], blocks: dict | No
     rules = rules or planes_rules()
     support = {}
     if blocks is not None and len(blocks["x"]):
-        from .planes_io import face_block_counts
+        from ..planes_io import face_block_counts
         cols = dict(blocks, cell_size=cell_size, origin=origin)
         support = {k: n for k, (_, n) in enumerate(face_block_counts(scene, cols))}
     axis = np.array([scene.robot[0], scene.robot[1], scene.h0])
@@ -390,7 +390,7 @@ def judge_planes(scene: Scene, hits: Hits, planes: list[dict], blocks: dict | No
                 best = (p, angle, offset)
         nearest = None
         if best is None and planes:
-            from .planes_io import plane_face_errors
+            from ..planes_io import plane_face_errors
             errs = [(plane_face_errors(p, f), p) for p in planes]
             (angle, offset), p = min(errs, key=lambda e: e[0][0] / PLANE_ANGLE_DEG + e[0][1] / PLANE_OFFSET_M)
             nearest = (f"plane {p['id']}: {angle:.2f} deg, {100 * offset:.1f} cm, {len(p['inliers'])} inliers, "
@@ -595,7 +595,7 @@ def read_truth_messages(log: Path):
     """(POINTS clouds, LASER_SCANs, SIM_TRUTHs) of a run's log."""
     from tiltmap_lcm import laser_scan_t, point_cloud_t, sim_scan_truth_t
 
-    from .lcmlog import events
+    from ..lcmlog import events
     types = {"POINTS": point_cloud_t, "LASER_SCAN": laser_scan_t, "SIM_TRUTH": sim_scan_truth_t}
     got = {k: [] for k in types}
     for e in events(log, set(types)):
@@ -830,7 +830,7 @@ def run_room(seed: int, workdir: str | Path, env: dict | None = None, timeout: f
              extra_args: tuple = ()) -> tuple[Path, Path]:
     """Writes random room `seed` and maps it with `./tiltmap run` (simulated devices, exact ranges,
     one default sweep).  Returns (scene file, output folder); raises RuntimeError on failure."""
-    from . import rooms
+    from .. import rooms
     workdir = Path(workdir)
     scene = rooms.write(seed, workdir / f"room{seed}.json")
     out = workdir / f"room{seed}"
