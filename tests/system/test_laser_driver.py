@@ -66,12 +66,6 @@ def _timing_run(bus, tmp_path, seconds, world=IDEAL_DRIFT_JITTER):
     assert p99 <= 1.0
 
 
-@pytest.mark.timing
-def test_timing_truth_20s(bus, tmp_path):
-    """devsim --ideal plus 50 ppm drift and 2 ms serial jitter: the estimator's mechanism."""
-    _timing_run(bus, tmp_path, 20)
-
-
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
     "devsim's realistic world (+-50 ppm drift, 5 ms serial jitter, 0.2 ms revolution jitter with "
@@ -88,7 +82,8 @@ def test_timing_truth_60s_realistic(bus, tmp_path):
 @pytest.mark.slow
 @pytest.mark.timing
 def test_timing_truth_60s(bus, tmp_path):
-    """devsim --ideal plus 50 ppm drift and 2 ms serial jitter, as the 20 s run."""
+    """devsim --ideal plus 50 ppm drift and 2 ms serial jitter: the estimator's mechanism, over a
+    minute of drift (3 ms at 50 ppm; a 20 s run of the same setting was dropped as its subset)."""
     _timing_run(bus, tmp_path, 60)
 
 
