@@ -955,7 +955,7 @@ void Reachability::grow(size_t from) {
 // sensor saw apart from the rest (beyond a cabinet's shadow, under a shelf seen through its end)
 // is still reached; the floor beyond a wall is not (the wall is in the band).  With levels_only, only
 // its levels (from a cell whose beams went below the level carried).
-void Reachability::expand(int n, float z, size_t from, int hops, bool levels_only) {
+[[gnu::always_inline]] inline void Reachability::expand(int n, float z, size_t from, int hops, bool levels_only) {
   auto* blocks = s_.blocks.data();
   const int* start = s_.cell_start.data();
   const float zm = s_.zmin[n], step = step_;
