@@ -1,7 +1,8 @@
 """The rig check of every run (tiltmap.rig_check, docs/calibration.md "The check on every run").
 
-- through the whole pipeline on the emulated devices (devsim's realistic world: its noise, clock
-  drift and PTU command latency), an up sweep at 5°/s and a down sweep at 30°/s: a perfectly
+- through the whole pipeline on the emulated devices (`tiltmap run --return-inc`; devsim's
+  realistic world: its noise, clock drift and PTU command latency), an up sweep at 5°/s and a
+  down sweep at 30°/s: a perfectly
   mounted rig passes; a rig with a clock offset of -25 ms and the laser rolled 1.5° on its bracket
   is warned about (the sweeps' disagreement from the clock, the floor's lean from the roll), on the
   terminal and in summary.json;
@@ -11,17 +12,14 @@
 About 90 s, most of it the three runs."""
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import subprocess
-import time
 
 import numpy as np
 import pytest
 
-from tiltmap import paths, pipeline, rig_check
+from tiltmap import paths, rig_check
 from tiltmap.scene import Scene, synthetic_sweep
 from tiltmap.testbus import fresh_url
 
@@ -29,23 +27,12 @@ OFFICE = paths.SCENES / "office.json"
 UP_INC, DOWN_INC = 0.5, 3.0          # degrees a revolution at 10 Hz: 5°/s up, 30°/s down
 
 
-def run_up_and_down(out, scene_path, noise_scale=1.0):
-    """The whole service set on its own bus, as `tiltmap run` starts it, with an up sweep and then a
-    down sweep (tiltmap run itself sweeps one way only).  Returns the exit code."""
-    scene = Scene.load(scene_path)
-    variables = {"noise_scale": str(noise_scale), "seed": "1", "robot_size_mm": "500",
-                 "scene": str(scene_path), "h0_mm": str(round(scene.h0 * 1000)),
-                 "robot_x_mm": str(round(scene.robot[0] * 1000)), "robot_y_mm": str(round(scene.robot[1] * 1000)),
-                 "robot_angle_deg": str(math.degrees(scene.robot[2]))}
-
-    def feed(session):
-        t0 = time.monotonic()
-        pipeline.run_sweeps(session.listener, session.publish, 1, 0.0, -45.0, 15.0, UP_INC, 120)
-        pipeline.run_sweeps(session.listener, session.publish, 1, 0.0, 15.0, -45.0, DOWN_INC, 120)
-        session.timings["sweeps_s"] = time.monotonic() - t0
-
-    return pipeline.run_session("run", out, feed, variables=variables, lcm_url=fresh_url(),
-                                params={"noise_scale": noise_scale, "scene": str(scene_path)})
+def run_up_and_down(out, scene_path, noise_scale=1.0) -> subprocess.CompletedProcess:
+    """`tiltmap run` on its own bus with an up sweep and then a down sweep (--return-inc)."""
+    return subprocess.run([str(paths.REPO / "tiltmap"), "run", "--scene", str(scene_path), "--out", str(out),
+                           "--noise-scale", str(noise_scale), "--tilt-inc", str(UP_INC), "--return-inc", str(DOWN_INC),
+                           "--lcm-url", fresh_url()], stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                          timeout=600)
 
 
 def up_and_down(tmp_path_factory, name, mount):
@@ -59,11 +46,9 @@ def up_and_down(tmp_path_factory, name, mount):
 
 def run_and_read(out, scene):
     """The run's summary.json and what it wrote on stderr."""
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err):
-        code = run_up_and_down(out, scene)
-    assert code == 0, err.getvalue()[-3000:]
-    return json.loads((out / "summary.json").read_text()), err.getvalue()
+    r = run_up_and_down(out, scene)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads((out / "summary.json").read_text()), r.stderr
 
 
 @pytest.fixture(scope="module")

@@ -34,6 +34,10 @@ def register(sub) -> None:
     p.add_argument("--tilt-init", type=float, default=-45.0, help="first tilt (deg)")
     p.add_argument("--tilt-end", type=float, default=15.0, help="last tilt (deg)")
     p.add_argument("--tilt-inc", type=float, default=0.5, help="tilt per laser revolution (deg)")
+    p.add_argument("--return-inc", type=float, metavar="DEG",
+                   help="after each sweep, sweep back (tilt-end to tilt-init) at DEG per revolution: the "
+                        "up/down pair summary.json's rig check measures the mount and the clock by (a "
+                        "different speed each way, e.g. 3)")
     p.add_argument("--config", help="supervisor file (default tools/services.toml, or with --hardware "
                                     "tools/services.hardware.toml)")
     p.add_argument("--set", action="append", default=[], metavar="SVC.FIELD=VALUE",
@@ -55,7 +59,10 @@ def main(args: argparse.Namespace) -> int:
                  "robot_size_mm": str(round(args.robot_size * 1000))}
     params = {"robot_size_m": args.robot_size, "sweeps": args.sweeps, "noise_scale": args.noise_scale,
               "seed": args.seed, "pan_deg": args.pan, "tilt_init_deg": args.tilt_init,
-              "tilt_end_deg": args.tilt_end, "tilt_inc_deg": args.tilt_inc}
+              "tilt_end_deg": args.tilt_end, "tilt_inc_deg": args.tilt_inc, "return_inc_deg": args.return_inc}
+    if args.return_inc is not None and not 0 < args.return_inc <= 10:
+        print("tiltmap run: --return-inc must be in (0, 10] degrees a revolution", file=sys.stderr)
+        return 2
     if not args.hardware:
         try:
             scene = Scene.load(args.scene)
@@ -87,8 +94,15 @@ def main(args: argparse.Namespace) -> int:
 
     def feed(session: pipeline.Session) -> None:
         t0 = time.monotonic()
-        pipeline.run_sweeps(session.listener, session.publish, args.sweeps, args.pan, args.tilt_init,
-                            args.tilt_end, args.tilt_inc, args.sweep_timeout)
+        if args.return_inc is None:
+            pipeline.run_sweeps(session.listener, session.publish, args.sweeps, args.pan, args.tilt_init,
+                                args.tilt_end, args.tilt_inc, args.sweep_timeout)
+        else:
+            for _ in range(args.sweeps):
+                pipeline.run_sweeps(session.listener, session.publish, 1, args.pan, args.tilt_init,
+                                    args.tilt_end, args.tilt_inc, args.sweep_timeout)
+                pipeline.run_sweeps(session.listener, session.publish, 1, args.pan, args.tilt_end,
+                                    args.tilt_init, args.return_inc, args.sweep_timeout)
         session.timings["sweeps_s"] = time.monotonic() - t0
 
     return pipeline.run_session("run", out, feed, config=config, overrides=overrides, variables=variables,
