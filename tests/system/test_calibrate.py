@@ -272,6 +272,41 @@ def test_calibrate_from_a_recorded_log_of_a_perfect_rig(tmp_path):
     assert r.returncode == 2 and "an up and a down tilt sweep" in r.stderr, r.stderr
 
 
+def test_hardware_sweeps_the_devices_then_calibrates(tmp_path, bus):
+    """`--hardware` on the path a robot takes: devsim as the two devices on their ptys (the office,
+    the laser rolled 1.2° on its bracket, on its own bus: on the robot nothing simulates), `tiltmap
+    probe --write` finds them, then `tiltmap calibrate --hardware --config FILE` sweeps up and down
+    through the real drivers and sync and estimates the rig from that run's log."""
+    from tiltmap.devsim.testing import spawn_devsim
+    from tiltmap.testbus import Bus
+
+    data = json.loads((paths.SCENES / "office.json").read_text())
+    data["mount"]["laser_rpy_deg"] = [1.2, 0.0, 0.0]
+    scene = tmp_path / "office-rolled.json"
+    scene.write_text(json.dumps(data))
+    devbus = Bus(tmp_path / "devbus")
+    (tmp_path / "dev").mkdir()
+    try:
+        _, laser, ptu = spawn_devsim(devbus, tmp_path / "dev", "--realistic", "--seed", "2", scene=scene)
+        hw = tmp_path / "hw.toml"
+        r = subprocess.run([sys.executable, "-m", "tiltmap.cli", "probe", "--no-scan", "--port", str(laser),
+                            "--port", str(ptu), "--write", str(hw)], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        out = tmp_path / "cal"
+        r = subprocess.run(TILTMAP + ["calibrate", "--hardware", "--config", str(hw), "--h0", "1.0",
+                                      "--out", str(out)], env=bus.env | {"TILTMAP_RUN_LCM_URL": bus.url},
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, f"{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    finally:
+        devbus.close()
+    assert (out / "run" / "bus.lcmlog").is_file() and (out / "run" / "summary.json").is_file()
+    doc = json.loads((out / "calibration.json").read_text())
+    assert doc["laser_rpy_deg"]["value"][0] == pytest.approx(1.2, abs=0.1), doc["laser_rpy_deg"]
+    assert abs(doc["effective_tilt_zero_deg"]["value"]) < 0.1, doc["effective_tilt_zero_deg"]
+    assert "hardware" in doc["source"], doc["source"]
+    print(r.stdout[-1500:])
+
+
 # ------------------------------------------------------------------------------ calibration files
 BAD_FILES = {
     "thirty_degrees.json": ('{"laser_rpy_deg": {"value": [30, 0, 0]}}', "beyond"),

@@ -22,10 +22,14 @@ def register(sub) -> None:
     src.add_argument("--scene", help="simulate the two sweeps of this scene (its mount's deviations applied)")
     src.add_argument("--log", help="an lcm-logger file with LASER_SCAN and PTU_MOTION of an up and a down sweep, "
                                    "or the readings.npz of an earlier calibrate")
-    src.add_argument("--hardware", action="store_true", help="sweep the real devices (not yet: record a log "
-                                                              "with `tiltmap run --hardware` and use --log)")
+    src.add_argument("--hardware", action="store_true",
+                     help="sweep the real devices: `tiltmap run --hardware --return-inc` (its files in DIR/run), "
+                          "then the estimate from that run's log")
+    p.add_argument("--config", help="with --hardware: the service file of the devices (tiltmap probe --write), "
+                                    "else tiltmap run's default")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--h0", type=float, default=1.0, help="with --log: the tilt axis' height over the floor (m)")
+    p.add_argument("--h0", type=float, default=1.0,
+                   help="with --log or --hardware: the tilt axis' height over the floor (m)")
     p.add_argument("--tilt-init", type=float, default=-45.0, help="lower end of the sweeps (deg)")
     p.add_argument("--tilt-end", type=float, default=15.0, help="upper end of the sweeps (deg)")
     p.add_argument("--up-inc", type=float, default=0.5, help="tilt per revolution going up (deg): 5°/s at 10 Hz")
@@ -47,9 +51,8 @@ def main(args: argparse.Namespace) -> int:
     from .. import calibrate as cal
     from ..scene import Scene, SceneError
 
-    if args.hardware:
-        print("tiltmap calibrate: --hardware is not there yet; record the two sweeps with the real devices "
-              "(tiltmap run --hardware, then tiltmap sweep up and down) and give the log to --log", file=sys.stderr)
+    if args.config and not args.hardware:
+        print("tiltmap calibrate: --config goes with --hardware", file=sys.stderr)
         return 2
     if not (0 < args.up_inc <= 5 and 0 < args.down_inc <= 5 and args.up_inc != args.down_inc):
         print("tiltmap calibrate: --up-inc and --down-inc must be in (0, 5] and differ (two speeds tell the "
@@ -66,6 +69,15 @@ def main(args: argparse.Namespace) -> int:
             sweeps = cal.simulate(scene, args.tilt_init, args.tilt_end, args.up_inc, args.down_inc, args.pan,
                                   args.pan + args.pan_offset, args.noise_scale, args.seed)
             source = f"scene {args.scene} (simulated, noise {args.noise_scale:g}, seed {args.seed})"
+        elif args.hardware:
+            if not args.h0 > 0:
+                print("tiltmap calibrate: --h0 must be positive", file=sys.stderr)
+                return 2
+            log = sweep_the_devices(args, out / "run")
+            if log is None:
+                return 2
+            sweeps = cal.readings_from_log(str(log), args.h0)
+            source = f"hardware (log {log})"
         elif args.log.endswith(".npz"):
             sweeps = cal.load_readings(args.log)
             source = f"readings {args.log}"
@@ -94,6 +106,23 @@ def main(args: argparse.Namespace) -> int:
     cal.section_picture(sweeps, res.theta, out / "section.png")
     print_report(doc, res, out)
     return 0
+
+
+def sweep_the_devices(args: argparse.Namespace, run_dir: Path) -> Path | None:
+    """`tiltmap run --hardware` with an up sweep at --up-inc and one back at --down-inc; its bus.lcmlog,
+    or None (said why) when the run failed."""
+    import subprocess
+    cmd = [sys.executable, "-m", "tiltmap.cli", "run", "--hardware", "--out", str(run_dir), "--pan", str(args.pan),
+           "--tilt-init", str(args.tilt_init), "--tilt-end", str(args.tilt_end), "--tilt-inc", str(args.up_inc),
+           "--return-inc", str(args.down_inc)] + (["--config", args.config] if args.config else [])
+    print("tiltmap calibrate: sweeping the devices: " + " ".join(cmd[2:]), flush=True)
+    r = subprocess.run(cmd, stdin=subprocess.DEVNULL)
+    log = run_dir / "bus.lcmlog"
+    if r.returncode != 0 or not log.is_file():
+        print(f"tiltmap calibrate: the sweeps failed (tiltmap run exit {r.returncode}; its logs in {run_dir})",
+              file=sys.stderr)
+        return None
+    return log
 
 
 def print_report(doc: dict, res, out: Path) -> None:
