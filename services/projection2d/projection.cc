@@ -1066,8 +1066,10 @@ int Reachability::mark_steep() {
     return f * b > 0 ? std::min(std::fabs(f), std::fabs(b)) : 0.0f;
   };
   // A riser the map split: a cell standing on the top of a piece of a face (a vertical block),
-  // between a lower and a higher neighbour more than a step apart.  Each rise is within a step,
-  // but the two make one riser too high to climb, which the median above does not see.
+  // between a lower and a higher neighbour more than a step apart (standing on levels of their own
+  // or on ground carried through them: the floor in front of a riser is often a cell without a
+  // hit).  Each rise is within a step, but the two make one riser too high to climb, which the
+  // median above does not see.
   const auto* blocks = s_.blocks.data();
   auto on_a_face = [&](int l, float z) {
     for (int i = s_.cell_start[l], e = s_.cell_start[l + 1]; i < e; ++i)
@@ -1083,7 +1085,7 @@ int Reachability::mark_steep() {
       const float z = ground[l];
       for (int stride : {1, pitch_}) {
         const int a = l - stride, c = l + stride;
-        if (!(state[a] & kStandLevel) || !(state[c] & kStandLevel)) continue;
+        if (!(state[a] & kStand) || !(state[c] & kStand)) continue;
         const float lo = ground[a], hi = ground[c];
         if ((hi - z) * (z - lo) > 0 && std::fabs(hi - lo) > step && on_a_face(l, z)) {
           steep[l] = 3, ++risers;

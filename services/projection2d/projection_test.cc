@@ -472,6 +472,30 @@ TEST(Reachability, ARiserSeenAsPatchesIsNoStair) {
 // Beyond a step low enough to climb (0.07 m, rows 0..6), its shadow: cells without a hit whose
 // beams pass 4 cm below the step's top at once and sink to the floor over 12 cells.  It lies over
 // the floor beyond, which the robot reaches round the step: not a drop.
+// A 15 cm step whose riser the map holds only in part: in front of it a floor cell without a hit
+// (ground carried through it), then the riser's lower piece (a vertical block 1-9 cm, its top a
+// level within a step of the floor), then the step's top at 15 cm, within a step of that piece.
+// The piece is a riser between a lower and a higher neighbour more than a step apart: the top is
+// not reached (random room seed 3: the whole 14.7 cm step came out free through one such cell).
+TEST(Reachability, ARiserPieceBesideACarriedFloorIsNoStair) {
+  MapBuilder b(30, 5, 0.0f);
+  for (int j = 0; j < 5; ++j)
+    for (int i = 0; i < 30; ++i) {
+      if (i < 12)
+        b.floor(i, j);
+      else if (i == 12)
+        b.seen(i, j, 0.0f);  // no hit: ground carried through it
+      else if (i == 13)
+        b.block(i, j, 0.09f, 0.08f), b.seen(i, j, 0.01f);  // the riser's lower piece
+      else
+        b.floor(i, j, 0.15f), b.seen(i, j, 0.15f);  // the step's top
+    }
+  tp::NavGrid g = tp::project(b.m, at_cell(0.5, 2, 2));
+  for (int j = 0; j < 5; ++j)
+    for (int i = 14; i < 30; ++i) EXPECT_NE(at(g, i, j), tp::kFree) << i << "," << j;
+  EXPECT_EQ(at(g, 5, 2), tp::kFree);
+}
+
 TEST(Reachability, TheShadowOfAClimbableStepIsNoDrop) {
   MapBuilder b(50, 10);
   for (int j = 0; j < 10; ++j)
