@@ -978,7 +978,7 @@ void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
     }
   }
   // Ramps: sloped between ramp_min_slope and ramp_max_slope, seen from above (the normal, turned
-  // towards the sensor's height, points up), with the low edge of their extent within a step of
+  // towards the sensor's height, points up), with the low edge of their extent within 10 cm of
   // the floor or of a ramp's high edge (a ramp in two pieces, a landing between two ramps).  A
   // sloped plane elsewhere (a desk's tilted top, a roof light) stays `other`.
   auto z_range = [](const Plane& p) {
@@ -1000,9 +1000,12 @@ void label_planes(std::vector<Plane>& planes, const PlaneOptions& opt) {
   for (bool grew = true; grew;) {
     grew = false;
     for (Plane& p : planes) {
-      if (p.label == Label::kOther && p.normal.z() >= cos_r && p.normal.z() <= cos_h && near_top(z_range(p).first)) {
+      const bool sloped = p.label == Label::kOther && p.normal.z() >= cos_r && p.normal.z() <= cos_h;
+      if (sloped) {
+        const auto [lo, hi] = z_range(p);
+        if (!near_top(lo)) continue;
         p.label = Label::kRamp;
-        tops.push_back(z_range(p).second);
+        tops.push_back(hi);
         grew = true;
       } else if (p.label == Label::kTable && p.normal.z() > 0 && tops.size() > 1 && near_top(p.point.z())) {
         p.label = Label::kFloor;

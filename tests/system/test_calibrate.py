@@ -272,6 +272,17 @@ def test_calibrate_from_a_recorded_log_of_a_perfect_rig(tmp_path):
     assert r.returncode == 2 and "an up and a down tilt sweep" in r.stderr, r.stderr
 
 
+def test_hardware_options_that_do_not_go_together_are_refused(tmp_path):
+    """Refused before anything starts, with what is wrong: --pan-offset with --hardware (its sweeps
+    share one pan), --config without --hardware."""
+    for args, words in ((["--hardware", "--pan-offset", "30"], "--pan-offset is not there with --hardware"),
+                        (["--log", "x.lcmlog", "--config", "hw.toml"], "--config goes with --hardware")):
+        r = subprocess.run(TILTMAP + ["calibrate", *args, "--out", str(tmp_path / "cal")], capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert not (tmp_path / "cal").exists()
+
+
 def test_hardware_sweeps_the_devices_then_calibrates(tmp_path, bus):
     """`--hardware` on the path a robot takes: devsim as the two devices on their ptys (the office,
     the laser rolled 1.2° on its bracket, on its own bus: on the robot nothing simulates), `tiltmap

@@ -15,14 +15,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+from tiltmap_lcm import plane_t
 
-def _labels() -> dict[int, str]:
-    from tiltmap_lcm import plane_t
-    return {plane_t.OTHER: "other", plane_t.FLOOR: "floor", plane_t.CEILING: "ceiling", plane_t.WALL: "wall",
-            plane_t.TABLE: "table", plane_t.RAMP: "ramp"}
-
-
-LABELS = _labels()           # plane_t's label codes -> names: the one map (render, the viewer use it)
+# plane_t's label codes -> names: the one map (render and the viewer use it)
+LABELS = {plane_t.OTHER: "other", plane_t.FLOOR: "floor", plane_t.CEILING: "ceiling", plane_t.WALL: "wall",
+          plane_t.TABLE: "table", plane_t.RAMP: "ramp"}
 LABEL_CODES = {v: k for k, v in LABELS.items()}
 
 

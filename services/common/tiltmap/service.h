@@ -17,6 +17,7 @@
 #include <lcm/lcm-cpp.hpp>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "tiltmap/config.h"
@@ -53,22 +54,15 @@ class Service {
   // dropped silently inside LCM.  Every C++ subscription goes through here.  The handler takes the
   // message as `const T*` or, to move from it, as `T*` (with the buffer and the channel), or as
   // `const T&` alone.  queue_capacity > 0 bounds the messages LCM keeps waiting on the channel.
-  template <class T, class C>
+  template <class M, class C>  // M: T or const T
   void subscribe_checked(const std::string& channel,
-                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, const T*), C* obj,
+                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, M*), C* obj,
                          int queue_capacity = 0) {
-    subscribe_decoded<T>(
+    subscribe_decoded<std::remove_const_t<M>>(
         channel,
-        [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
-        queue_capacity);
-  }
-  template <class T, class C>
-  void subscribe_checked(const std::string& channel,
-                         void (C::*method)(const lcm::ReceiveBuffer*, const std::string&, T*), C* obj,
-                         int queue_capacity = 0) {
-    subscribe_decoded<T>(
-        channel,
-        [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, T* msg) { (obj->*method)(rbuf, ch, msg); },
+        [method, obj](const lcm::ReceiveBuffer* rbuf, const std::string& ch, std::remove_const_t<M>* msg) {
+          (obj->*method)(rbuf, ch, msg);
+        },
         queue_capacity);
   }
   template <class T, class C>

@@ -54,6 +54,13 @@ def main(args: argparse.Namespace) -> int:
     if args.config and not args.hardware:
         print("tiltmap calibrate: --config goes with --hardware", file=sys.stderr)
         return 2
+    if args.hardware and args.pan_offset:
+        print("tiltmap calibrate: --pan-offset is not there with --hardware (its sweeps share one pan)",
+              file=sys.stderr)
+        return 2
+    if (args.hardware or (args.log and not args.log.endswith(".npz"))) and not args.h0 > 0:
+        print("tiltmap calibrate: --h0 must be positive", file=sys.stderr)
+        return 2
     if not (0 < args.up_inc <= 5 and 0 < args.down_inc <= 5 and args.up_inc != args.down_inc):
         print("tiltmap calibrate: --up-inc and --down-inc must be in (0, 5] and differ (two speeds tell the "
               "clock offset from the tilt zero)", file=sys.stderr)
@@ -70,9 +77,6 @@ def main(args: argparse.Namespace) -> int:
                                   args.pan + args.pan_offset, args.noise_scale, args.seed)
             source = f"scene {args.scene} (simulated, noise {args.noise_scale:g}, seed {args.seed})"
         elif args.hardware:
-            if not args.h0 > 0:
-                print("tiltmap calibrate: --h0 must be positive", file=sys.stderr)
-                return 2
             log = sweep_the_devices(args, out / "run")
             if log is None:
                 return 2
@@ -82,9 +86,6 @@ def main(args: argparse.Namespace) -> int:
             sweeps = cal.load_readings(args.log)
             source = f"readings {args.log}"
         else:
-            if not args.h0 > 0:
-                print("tiltmap calibrate: --h0 must be positive", file=sys.stderr)
-                return 2
             sweeps = cal.readings_from_log(args.log, args.h0)
             source = f"log {args.log}"
         out.mkdir(parents=True, exist_ok=True)
