@@ -255,6 +255,11 @@ def test_sync_killed_mid_sweep_reports_the_lost_request_when_restarted(bus, tmp_
         request(bus, 45, [0.0])
         done = final_status(lis, 45, 30)
         assert done.state == sweep_status_t.DONE, done.message
+        # sync removes the file right after publishing DONE (a crash between the two then reports
+        # the request FAILED on restart, never leaves its client waiting): wait for it
+        deadline = time.monotonic() + 2.0
+        while state.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert not state.exists()
         assert p2.poll() is None
     finally:
